@@ -1,0 +1,1 @@
+"""The ``blendslam`` command: thin CLI over slam_core, synth and the Blender add-on."""

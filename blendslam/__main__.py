@@ -1,0 +1,5 @@
+import sys
+
+from blendslam.cli import main
+
+sys.exit(main())

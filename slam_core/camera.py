@@ -1,0 +1,68 @@
+"""Pinhole camera in the OpenCV convention: pixel (u, v) with (0, 0) the CENTRE of the top-left pixel."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from slam_core.errors import FormatError
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self):
+        vals = (self.fx, self.fy, self.cx, self.cy)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            raise FormatError(f"intrinsics must be finite numbers, got {vals}")
+        if self.width <= 0 or self.height <= 0:
+            raise FormatError(f"image size must be positive, got {self.width}x{self.height}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise FormatError(f"focal lengths must be positive, got fx={self.fx} fy={self.fy}")
+        if not (-0.5 <= self.cx <= self.width - 0.5 and -0.5 <= self.cy <= self.height - 0.5):
+            raise FormatError(
+                f"principal point ({self.cx}, {self.cy}) lies outside the {self.width}x{self.height} image"
+            )
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "intrinsics") -> "PinholeCamera":
+        try:
+            return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
+                       float(d["cx"]), float(d["cy"]))
+        except KeyError as e:
+            raise FormatError(f"{source}: missing key {e.args[0]!r}") from None
+        except (TypeError, ValueError) as e:
+            raise FormatError(f"{source}: bad value ({e})") from None
+
+    def pixel_grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """u, v of every pixel centre, each [H, W]."""
+        return np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+
+    def backproject_depth(self, depth: np.ndarray) -> np.ndarray:
+        """Planar depth z [H, W] -> camera-frame points [H, W, 3] (z = depth; invalid pixels give 0)."""
+        u, v = self.pixel_grid()
+        z = np.asarray(depth, dtype=np.float64)
+        return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
+
+    def project(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame points [..., 3] -> pixels [..., 2] and depth z [...] (no visibility test)."""
+        p = np.asarray(p_cam, dtype=np.float64)
+        z = p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
+        return uv, z

@@ -1,0 +1,171 @@
+"""``generate``: build a seeded scene, plan the camera path, render and write a labelled sequence.
+
+Usable as a Python API (``synth.api.generate(GenerateConfig(...), out)``), from ``blendslam generate``
+and from ``synth/generate_script.py`` (plain Python with the bpy module, or ``blender -b --python``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+import synth
+from slam_core.camera import PinholeCamera
+from slam_core.utils.progress import Progress
+from synth.config import GenerateConfig, GenerateError
+from synth.layout import SceneLayout
+from synth.sequence_writer import SequenceWriter
+from synth.trajectory import Trajectory, check_clearance, make_trajectory
+
+
+@dataclass
+class GenerateResult:
+    out: Path
+    frames: int
+    complete: bool
+    fps_render: float
+    scene_points: int
+
+
+def build_layout(cfg: GenerateConfig) -> SceneLayout:
+    if cfg.kind == "indoor":
+        from synth.indoor import build_room
+
+        return build_room(cfg.seed, texture=cfg.texture)
+    from synth.outdoor import build_street
+
+    return build_street(cfg.seed, texture=cfg.texture, turn=cfg.trajectory == "drive-turn",
+                        frames=cfg.frames, fps=cfg.fps)
+
+
+def make_camera(cfg: GenerateConfig) -> PinholeCamera:
+    fx = cfg.width / (2.0 * math.tan(math.radians(cfg.hfov_deg) / 2.0))
+    return PinholeCamera(cfg.width, cfg.height, fx, fx, cfg.width / 2 - 0.5, cfg.height / 2 - 0.5)
+
+
+def plan(cfg: GenerateConfig) -> tuple[SceneLayout, PinholeCamera, Trajectory]:
+    """Everything that is decided by the seed, without rendering (pure numpy)."""
+    cfg = cfg.resolved()
+    layout = build_layout(cfg)
+    traj = make_trajectory(cfg.trajectory, layout, cfg.frames, cfg.fps, cfg.seed)
+    clearance = check_clearance(layout, traj)
+    if clearance < 0.1:
+        raise GenerateError(f"camera path passes {clearance:.2f} m from an object; try another --seed")
+    return layout, make_camera(cfg), traj
+
+
+def _check_out(out: Path, params: dict, resume: bool) -> int:
+    """Decide where to start; returns the number of frames already done. Raises GenerateError."""
+    if out.exists() and not out.is_dir():
+        raise GenerateError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        meta = SequenceWriter(out, params["kind"]).read_meta()
+        if meta is None:
+            raise GenerateError(f"{out}: folder is not empty and holds no blendslam sequence; choose an empty --out")
+        if meta.get("format") != "blendslam-sequence":
+            raise GenerateError(f"{out}: meta.json is unreadable; remove the folder or choose another --out")
+        if meta.get("params") != params:
+            diff = sorted(k for k in set(params) | set(meta.get("params", {}))
+                          if params.get(k) != meta.get("params", {}).get(k))
+            raise GenerateError(f"{out}: holds another sequence (different {', '.join(diff)}); choose another --out")
+        if not resume:
+            if meta.get("complete"):
+                raise GenerateError(f"{out}: already holds this complete sequence")
+            raise GenerateError(f"{out}: holds an interrupted run of this sequence "
+                                f"({meta.get('frames_done', 0)}/{meta.get('frames_total')} frames); add --resume")
+        return int(meta.get("frames_done", 0))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise GenerateError(f"{out}: cannot write there ({e.strerror})") from None
+    return 0
+
+
+def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = True,
+             on_frame: Callable[[int], None] | None = None, threads: int = 0) -> GenerateResult:
+    """Generate (or, with ``resume``, finish) the sequence ``cfg`` in folder ``out``.
+
+    ``on_frame(i)`` is called after frame ``i`` is on disk (tests use it to interrupt a run).
+    Ctrl-C leaves a resumable folder: every finished frame is complete on disk.
+    """
+    cfg = cfg.resolved()
+    out = Path(out)
+    params = cfg.to_dict()
+    start = _check_out(out, params, resume)
+    layout, camera, traj = plan(cfg)
+    writer = SequenceWriter(out, cfg.kind)
+    writer.prepare()
+
+    import bpy
+
+    from synth.blender.render import RenderSettings, configure, render_frame
+    from synth.blender.scene import add_camera, build_scene, reset_scene, set_camera_pose
+
+    extra = {
+        "blender_version": bpy.app.version_string,
+        "generator_version": synth.__version__,
+        "trajectory_duration_s": float(traj.timestamps[-1]) if len(traj.timestamps) else 0.0,
+        "path_length_m": float(np.sum(np.linalg.norm(np.diff(traj.positions, axis=0), axis=1))),
+        "layout": {k: v for k, v in layout.info.items() if k not in ("lane_path",)},
+    }
+    n_points = 0
+    if start == 0 or not (out / "scene_points.ply").is_file():
+        writer.write_static(camera, layout)
+        n_points = writer.write_scene_points(layout, cfg.surface_density, cfg.seed)
+        extra["scene_points"] = n_points
+        writer.write_meta(params, 0, cfg.frames, False, extra)
+        start = 0
+    else:
+        meta = writer.read_meta()
+        n_points = int(meta.get("scene_points", 0))
+        extra["scene_points"] = n_points
+
+    scene = reset_scene()
+    build_scene(layout)
+    clip = 150.0 if cfg.kind == "indoor" else 2000.0
+    cam_obj = add_camera(scene, camera, clip_end=clip)
+    rs = RenderSettings.preset(cfg.preset, samples=cfg.samples, denoise=cfg.denoise, seed=cfg.seed)
+    rs.threads = threads
+    configure(scene, rs)
+    class_of = np.zeros(65536, np.uint16)
+    for o in layout.objects:
+        class_of[o.instance_id] = o.class_id
+    class_of[0] = layout.classes_json()["instances"]["0"]["class_id"]
+
+    bar = Progress(cfg.frames, desc=f"generate {cfg.kind}", initial=start, enabled=progress)
+    tmpdir = Path(tempfile.mkdtemp(prefix=".render_", dir=out))
+    i = start
+    try:
+        for i in range(start, cfg.frames):
+            T = traj.T_world_cam[i]
+            set_camera_pose(cam_obj, T)
+            fr = render_frame(scene, tmpdir / f"frame{i:06d}.exr")
+            R = T[:3, :3]
+            normal_cam = (fr.normal_world.reshape(-1, 3) @ R).reshape(fr.normal_world.shape)
+            writer.write_frame(i, fr.rgb, fr.depth, normal_cam, fr.instance, class_of[fr.instance])
+            writer.write_index_files(traj.timestamps, traj.T_world_cam, i + 1)
+            writer.write_meta(params, i + 1, cfg.frames, i + 1 == cfg.frames, extra)
+            bar.update()
+            if on_frame is not None:
+                on_frame(i)
+    except KeyboardInterrupt:
+        bar.close()
+        done = writer.read_meta().get("frames_done", 0)
+        print(f"interrupted: {done}/{cfg.frames} frames are complete in {out}; "
+              f"run the same command with --resume to finish", file=sys.stderr)
+        raise
+    finally:
+        for p in tmpdir.glob("*"):
+            p.unlink()
+        tmpdir.rmdir()
+    return GenerateResult(out, cfg.frames, True, bar.rate(), n_points)

@@ -1,0 +1,136 @@
+"""Cycles settings and one-frame rendering into numpy arrays (RGB, planar depth, normals, ids)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from slam_core.io.exr import read_exr_channels
+from synth.materials import linear_to_srgb
+
+#: depth at or beyond this (Cycles writes 1e10 for the background) is "no surface"
+BACKGROUND_DEPTH = 1e9
+
+
+@dataclass
+class RenderSettings:
+    samples: int = 16
+    denoise: bool = True
+    max_bounces: int = 4
+    threads: int = 0          # 0: all cores
+    seed: int = 0
+
+    @staticmethod
+    def preset(name: str, samples: int | None = None, denoise: bool | None = None, seed: int = 0) -> "RenderSettings":
+        if name == "fast":
+            s = RenderSettings(samples=4, denoise=True, max_bounces=2, seed=seed)
+        elif name == "standard":
+            s = RenderSettings(samples=16, denoise=True, max_bounces=4, seed=seed)
+        else:
+            raise ValueError(f"unknown render preset {name!r} (standard, fast)")
+        if samples is not None:
+            s.samples = samples
+        if denoise is not None:
+            s.denoise = denoise
+        return s
+
+
+def configure(scene: bpy.types.Scene, rs: RenderSettings) -> None:
+    r = scene.render
+    r.engine = "CYCLES"
+    c = scene.cycles
+    c.device = "CPU"
+    c.samples = rs.samples
+    c.use_adaptive_sampling = rs.samples > 8
+    c.seed = rs.seed
+    c.use_animated_seed = False
+    c.use_denoising = rs.denoise
+    if rs.denoise:
+        c.denoiser = "OPENIMAGEDENOISE"
+        c.denoising_input_passes = "RGB_ALBEDO_NORMAL"
+        c.denoising_prefilter = "FAST"
+    c.max_bounces = rs.max_bounces
+    c.diffuse_bounces = min(2, rs.max_bounces)
+    c.glossy_bounces = min(2, rs.max_bounces)
+    c.transmission_bounces = min(2, rs.max_bounces)
+    c.transparent_max_bounces = 4
+    c.volume_bounces = 0
+    c.caustics_reflective = False
+    c.caustics_refractive = False
+    c.blur_glossy = 1.0
+    # Few lights: the light tree costs more than it saves here (~20% per frame, measured).
+    c.use_light_tree = False
+    # Fast GI: indirect light past the first bounce is approximated by ambient occlusion, which
+    # cuts render time by ~40% at 16 spp with no visible change in these diffuse scenes.
+    c.use_fast_gi = rs.max_bounces > 2
+    c.fast_gi_method = "REPLACE"
+    c.ao_bounces_render = 1
+    scene.world.light_settings.distance = 2.0
+    c.sample_clamp_indirect = 10.0
+    r.use_persistent_data = True
+    r.threads_mode = "FIXED" if rs.threads else "AUTO"
+    if rs.threads:
+        r.threads = rs.threads
+    r.dither_intensity = 0.0
+    r.film_transparent = False
+    r.use_compositing = False
+    r.use_sequencer = False
+    vs = scene.view_settings
+    scene.display_settings.display_device = "sRGB"
+    vs.view_transform = "Standard"
+    vs.look = "None"
+    vs.exposure = 0.0
+    vs.gamma = 1.0
+    vl = scene.view_layers[0]
+    vl.use_pass_combined = True
+    vl.use_pass_z = True
+    vl.use_pass_normal = True
+    vl.use_pass_object_index = True
+    im = r.image_settings
+    im.media_type = "MULTI_LAYER_IMAGE"
+    im.file_format = "OPEN_EXR_MULTILAYER"
+    im.color_depth = "32"
+    im.exr_codec = "ZIP"
+
+
+@dataclass
+class RenderedFrame:
+    rgb: np.ndarray        # [H, W, 3] uint8 sRGB
+    depth: np.ndarray      # [H, W] float32, planar z in metres, 0 = no surface
+    normal_world: np.ndarray  # [H, W, 3] float32, world frame, 0 = no surface
+    instance: np.ndarray   # [H, W] uint16
+
+
+def _quiet_render(scene):
+    """Render with Cycles' per-tile chatter on stdout silenced (our own progress bar is on stderr)."""
+    fd = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            bpy.ops.render.render(write_still=True, scene=scene.name)
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+def render_frame(scene: bpy.types.Scene, tmp_exr: Path) -> RenderedFrame:
+    scene.render.filepath = str(tmp_exr)
+    scene.render.use_file_extension = False
+    _quiet_render(scene)
+    ch = read_exr_channels(tmp_exr)
+    tmp_exr.unlink()
+    prefix = "ViewLayer."
+    rgb_lin = np.stack([ch[prefix + f"Combined.{c}"] for c in "RGB"], -1)
+    rgb = np.round(linear_to_srgb(rgb_lin) * 255.0).astype(np.uint8)
+    z = ch[prefix + "Depth.Z"]
+    valid = np.isfinite(z) & (z < BACKGROUND_DEPTH) & (z > 0)
+    depth = np.where(valid, z, 0.0).astype(np.float32)
+    n = np.stack([ch[prefix + f"Normal.{c}"] for c in "XYZ"], -1)
+    n = np.where(valid[..., None], n, 0.0).astype(np.float32)
+    idx = ch[prefix + "Object Index.X"]
+    inst = np.where(valid, np.round(idx), 0).astype(np.uint16)
+    return RenderedFrame(rgb, depth, n, inst)

@@ -1,0 +1,107 @@
+"""SceneLayout -> Blender scene: objects with pass indices, materials, lights, world, camera."""
+
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+
+from slam_core.camera import PinholeCamera
+from slam_core.geometry.conventions import blender_matrix_world_from_T_world_cam
+from synth.blender.materials import make_material
+from synth.layout import SceneLayout
+
+
+def reset_scene() -> bpy.types.Scene:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def build_scene(layout: SceneLayout) -> bpy.types.Scene:
+    scene = bpy.context.scene
+    cache: dict[str, bpy.types.Material] = {}
+    for obj in layout.objects:
+        m = obj.mesh
+        me = bpy.data.meshes.new(obj.name)
+        me.vertices.add(len(m.vertices))
+        me.vertices.foreach_set("co", m.vertices.astype(np.float32).ravel())
+        nt = len(m.triangles)
+        me.loops.add(3 * nt)
+        me.loops.foreach_set("vertex_index", m.triangles.astype(np.int32).ravel())
+        me.polygons.add(nt)
+        me.polygons.foreach_set("loop_start", np.arange(0, 3 * nt, 3, dtype=np.int32))
+        me.polygons.foreach_set("loop_total", np.full(nt, 3, np.int32))
+        for spec in obj.materials:
+            if spec.key not in cache:
+                cache[spec.key] = make_material(spec, f"{spec.kind}_{len(cache):03d}")
+            me.materials.append(cache[spec.key])
+        me.polygons.foreach_set("material_index", m.material.astype(np.int32))
+        me.polygons.foreach_set("use_smooth", np.zeros(nt, bool))
+        me.update()
+        me.validate()
+        ob = bpy.data.objects.new(obj.name, me)
+        ob.pass_index = obj.instance_id
+        ob["blendslam_class"] = obj.class_name
+        ob["blendslam_instance"] = obj.instance_id
+        scene.collection.objects.link(ob)
+    for k, light in enumerate(layout.lights):
+        ld = bpy.data.lights.new(f"light_{k}", light.kind)
+        ld.energy = light.energy
+        ld.color = light.color
+        if light.kind == "AREA":
+            ld.size = light.size
+        elif light.kind == "POINT":
+            ld.shadow_soft_size = light.size
+        elif light.kind == "SUN":
+            ld.angle = math.radians(light.size)
+        lo = bpy.data.objects.new(f"light_{k}", ld)
+        lo.location = light.location
+        lo.rotation_euler = light.rotation_euler
+        scene.collection.objects.link(lo)
+    world = bpy.data.worlds.new("world")
+    scene.world = world
+    nt = world.node_tree
+    bg = nt.nodes.get("Background") or nt.nodes.new("ShaderNodeBackground")
+    out = nt.nodes.get("World Output") or nt.nodes.new("ShaderNodeOutputWorld")
+    nt.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    bg.inputs["Strength"].default_value = layout.world_strength
+    if layout.sky:
+        sky = nt.nodes.new("ShaderNodeTexSky")
+        sky.sky_type = "PREETHAM"
+        sky.turbidity = float(layout.info.get("turbidity", 3.0))
+        sun = layout.info.get("sun_direction", (0.3, -0.4, 0.85))
+        sky.sun_direction = tuple(np.asarray(sun) / np.linalg.norm(sun))
+        nt.links.new(sky.outputs["Color"], bg.inputs["Color"])
+    else:
+        bg.inputs["Color"].default_value = (*layout.world_color, 1.0)
+    return scene
+
+
+def add_camera(scene: bpy.types.Scene, camera: PinholeCamera, clip_end: float) -> bpy.types.Object:
+    """A Blender camera whose projection is exactly ``camera`` (square pixels, any principal point)."""
+    if abs(camera.fx - camera.fy) > 1e-6 * camera.fx:
+        raise ValueError("Blender cameras have square pixels: fx must equal fy")
+    cd = bpy.data.cameras.new("camera")
+    cd.sensor_fit = "HORIZONTAL"
+    cd.sensor_width = 36.0
+    cd.lens = camera.fx * cd.sensor_width / camera.width
+    # OpenCV pixel centres: cx = W/2 - 0.5 - shift_x * W ;  cy = H/2 - 0.5 + shift_y * W
+    cd.shift_x = (camera.width / 2 - 0.5 - camera.cx) / camera.width
+    cd.shift_y = (camera.cy - (camera.height / 2 - 0.5)) / camera.width
+    cd.clip_start = 0.01
+    cd.clip_end = clip_end
+    co = bpy.data.objects.new("camera", cd)
+    scene.collection.objects.link(co)
+    scene.camera = co
+    scene.render.resolution_x = camera.width
+    scene.render.resolution_y = camera.height
+    scene.render.resolution_percentage = 100
+    scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+    return co
+
+
+def set_camera_pose(cam_obj: bpy.types.Object, T_world_cam: np.ndarray) -> None:
+    from mathutils import Matrix
+
+    cam_obj.matrix_world = Matrix(blender_matrix_world_from_T_world_cam(T_world_cam).tolist())

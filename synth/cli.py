@@ -1,0 +1,62 @@
+"""``generate`` arguments and entry point, shared by ``blendslam generate`` and generate_script.py."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from slam_core.errors import BlendslamError
+
+
+def add_generate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("kind", help="scene kind: indoor or outdoor")
+    p.add_argument("--out", required=True, help="output folder (created; must be empty unless --resume)")
+    p.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="scene and trajectory seed (default 0)")
+    p.add_argument("--resolution", default="320x240", help="WIDTHxHEIGHT (default 320x240)")
+    p.add_argument("--samples", type=int, default=None, help="Cycles samples per pixel (preset: 16 standard, 4 fast)")
+    p.add_argument("--preset", default="standard", help="render preset: standard or fast")
+    p.add_argument("--no-denoise", dest="denoise", action="store_false", default=None,
+                   help="turn off OpenImageDenoise")
+    p.add_argument("--trajectory", default=None,
+                   help="indoor: handheld (default) or orbit; outdoor: drive-turn (default) or drive")
+    p.add_argument("--texture", default="rich", help="rich (procedural textures) or poor (flat colours)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate (default 15 indoor, 10 outdoor)")
+    p.add_argument("--hfov", dest="hfov_deg", type=float, default=None,
+                   help="horizontal field of view in degrees (default 64 indoor, 80 outdoor)")
+    p.add_argument("--surface-density", type=float, default=None,
+                   help="scene_points.ply samples per m^2 (default 2000 indoor, 8 outdoor)")
+    p.add_argument("--threads", type=int, default=0, help="render threads (0 = all cores)")
+    p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def config_from_args(a):
+    from synth.config import GenerateConfig, parse_resolution
+
+    w, h = parse_resolution(a.resolution)
+    return GenerateConfig(kind=a.kind, frames=a.frames, seed=a.seed, width=w, height=h, samples=a.samples,
+                          denoise=a.denoise, preset=a.preset, trajectory=a.trajectory, texture=a.texture,
+                          fps=a.fps, hfov_deg=a.hfov_deg, surface_density=a.surface_density)
+
+
+def run_generate(a) -> int:
+    from synth.api import generate
+
+    cfg = config_from_args(a).resolved()
+    res = generate(cfg, a.out, resume=a.resume, progress=not a.quiet, threads=a.threads)
+    print(f"wrote {res.frames} frames to {res.out} ({res.fps_render:.2f} frames/s)")
+    return 0
+
+
+def main(argv=None, prog="blendslam generate") -> int:
+    p = argparse.ArgumentParser(prog=prog, description="Render a labelled synthetic sequence with Blender.")
+    add_generate_arguments(p)
+    a = p.parse_args(argv)
+    try:
+        return run_generate(a)
+    except BlendslamError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,84 @@
+"""Parameters of one generated sequence, validated in one place."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import asdict, dataclass
+
+from slam_core.errors import BlendslamError
+from synth.trajectory import INDOOR_TRAJECTORIES, OUTDOOR_TRAJECTORIES
+
+KINDS = ("indoor", "outdoor")
+PRESETS = ("standard", "fast")
+DEFAULTS = {
+    "indoor": {"trajectory": "handheld", "fps": 15.0, "hfov_deg": 64.0, "surface_density": 2000.0},
+    "outdoor": {"trajectory": "drive-turn", "fps": 10.0, "hfov_deg": 80.0, "surface_density": 8.0},
+}
+
+
+class GenerateError(BlendslamError):
+    """Bad arguments or an output folder that cannot take this sequence."""
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if not m:
+        raise GenerateError(f"bad resolution {text!r}: expected WIDTHxHEIGHT, e.g. 320x240")
+    w, h = int(m.group(1)), int(m.group(2))
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise GenerateError(f"bad resolution {text!r}: width and height must be 16..8192")
+    return w, h
+
+
+@dataclass
+class GenerateConfig:
+    kind: str
+    frames: int = 100
+    seed: int = 0
+    width: int = 320
+    height: int = 240
+    samples: int | None = None       # None: the preset's
+    denoise: bool | None = None      # None: the preset's
+    preset: str = "standard"
+    trajectory: str | None = None    # None: the kind's default
+    texture: str = "rich"
+    fps: float | None = None
+    hfov_deg: float | None = None
+    surface_density: float | None = None  # scene_points.ply samples per m^2
+
+    def resolved(self) -> "GenerateConfig":
+        """Validate and fill the kind's defaults; raises GenerateError with a one-line reason."""
+        if self.kind not in KINDS:
+            raise GenerateError(f"unknown scene kind {self.kind!r} (choose from {', '.join(KINDS)})")
+        d = DEFAULTS[self.kind]
+        c = GenerateConfig(**asdict(self))
+        c.trajectory = c.trajectory or d["trajectory"]
+        c.fps = float(c.fps if c.fps is not None else d["fps"])
+        c.hfov_deg = float(c.hfov_deg if c.hfov_deg is not None else d["hfov_deg"])
+        c.surface_density = float(c.surface_density if c.surface_density is not None else d["surface_density"])
+        allowed = INDOOR_TRAJECTORIES if c.kind == "indoor" else OUTDOOR_TRAJECTORIES
+        if c.trajectory not in allowed:
+            raise GenerateError(f"trajectory {c.trajectory!r} does not fit a {c.kind} scene (choose from {', '.join(allowed)})")
+        if not isinstance(c.frames, int) or c.frames <= 0:
+            raise GenerateError(f"--frames must be a positive integer, got {c.frames}")
+        if c.preset not in PRESETS:
+            raise GenerateError(f"unknown preset {c.preset!r} (choose from {', '.join(PRESETS)})")
+        if c.samples is not None and c.samples < 1:
+            raise GenerateError(f"--samples must be >= 1, got {c.samples}")
+        if c.texture not in ("rich", "poor"):
+            raise GenerateError(f"--texture must be rich or poor, got {c.texture!r}")
+        if not (math.isfinite(c.fps) and 0 < c.fps <= 1000):
+            raise GenerateError(f"--fps must be in (0, 1000], got {c.fps}")
+        if not (10.0 <= c.hfov_deg <= 150.0):
+            raise GenerateError(f"--hfov must be 10..150 degrees, got {c.hfov_deg}")
+        if not (0.0 <= c.surface_density <= 1e6):
+            raise GenerateError(f"--surface-density must be 0..1e6 points per m^2, got {c.surface_density}")
+        if not (16 <= c.width <= 8192 and 16 <= c.height <= 8192):
+            raise GenerateError(f"bad resolution {c.width}x{c.height}: width and height must be 16..8192")
+        if c.seed < 0 or c.seed >= 2**32:
+            raise GenerateError(f"--seed must be in 0..2^32-1, got {c.seed}")
+        return c
+
+    def to_dict(self) -> dict:
+        return asdict(self)
