@@ -195,6 +195,18 @@ def _door(rng, mats):
     return b, (w, 0.04), h
 
 
+def _fit(made):
+    """Recentre a built object on its true footprint: returns (builder, (w, d), height) with the mesh's
+    local x/y bounding box centred on the origin, so footprints are exactly the space an object takes."""
+    b, _, _ = made
+    m = b.mesh()
+    lo, hi = m.vertices.min(0), m.vertices.max(0)
+    c = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
+    for part in b.parts:
+        part.vertices = part.vertices - c
+    return b, (float(hi[0] - lo[0]), float(hi[1] - lo[1])), float(hi[2])
+
+
 # ---------------------------------------------------------------- placement
 
 class _Room:
@@ -323,7 +335,7 @@ def _build_room_once(rng, texture, size):
         return scene.add(name, cls, builder, T, fp)
 
     # ---- door with its swing zone kept free
-    bdoor, dsize, dh = _door(rng, mats)
+    bdoor, dsize, dh = _fit(_door(rng, mats))
     r = _try_wall(rng, room, dsize, dh)
     if r is None:
         return None
@@ -342,7 +354,7 @@ def _build_room_once(rng, texture, size):
     # ---- wall furniture
     for cls, maker in (("shelf", lambda: _shelf(rng, mats, rng.uniform(0.6, 1.1), rng.uniform(1.6, min(2.1, H - 0.3)))),
                        ("cabinet", lambda: _cabinet(rng, mats, rng.uniform(0.6, 1.3), rng.uniform(0.7, 1.0)))):
-        bb, sz, h = maker()
+        bb, sz, h = _fit(maker())
         r = _try_wall(rng, room, sz, h)
         if r is None:
             return None
@@ -352,7 +364,7 @@ def _build_room_once(rng, texture, size):
     # ---- table with chairs and a monitor: a desk against a wall in small rooms, else free-standing
     tw = rng.uniform(0.9, 1.2) if small else rng.uniform(1.1, 1.8)
     td = rng.uniform(0.6, 0.75) if small else rng.uniform(0.75, 1.0)
-    bt, tsz, th = _table(rng, mats, tw, td, rng.uniform(0.72, 0.77))
+    bt, tsz, th = _fit(_table(rng, mats, tw, td, rng.uniform(0.72, 0.77)))
     seat = mats(M.fabric(rng)); legs = mats(M.wood(rng))
     chair_sets = [[(0.0, -1)]] if small else [[(0.0, -1), (0.0, 1)], [(-0.25, -1), (0.25, -1), (0.0, 1)], [(0.0, -1)]]
     placed_table = None
@@ -389,10 +401,10 @@ def _build_room_once(rng, texture, size):
     place(nm("table"), "table", bt, tsz, th, fp)
     room.placed.append(fp)
     for cfp in chairs:
-        bc, csz, ch = _chair(rng, mats, seat, legs)
+        bc, csz, ch = _fit(_chair(rng, mats, seat, legs))
         place(nm("chair"), "chair", bc, csz, ch, cfp)
         room.placed.append(cfp)
-    bm, msz, mh = _monitor(rng, mats)
+    bm, msz, mh = _fit(_monitor(rng, mats))
     # on the table top, towards the table's back edge, facing the table's front
     local = np.array([rng.uniform(-0.2, 0.2) * tw, td / 2 - 0.15])
     mc = fp.center + local @ fp.axes()
@@ -403,7 +415,7 @@ def _build_room_once(rng, texture, size):
 
     # ---- lamp and plant near the walls
     for cls, maker in (("lamp", lambda: _lamp(rng, mats)), ("plant", lambda: _plant(rng, mats))):
-        bb, sz, h = maker()
+        bb, sz, h = _fit(maker())
         r = _try_wall(rng, room, sz, h, tries=120)
         if r is None:
             return None
@@ -419,17 +431,17 @@ def _build_room_once(rng, texture, size):
         if room.cover() > MAX_FLOOR_COVER:
             break
         if cls == "sofa":
-            bb, sz, h = _sofa(rng, mats, rng.uniform(1.5, 2.2 if not small else 1.7))
+            bb, sz, h = _fit(_sofa(rng, mats, rng.uniform(1.5, 2.2 if not small else 1.7)))
         elif cls == "bed":
-            bb, sz, h = _bed(rng, mats, rng.uniform(0.95, 1.1) if small else rng.uniform(1.0, 1.8))
+            bb, sz, h = _fit(_bed(rng, mats, rng.uniform(0.95, 1.1) if small else rng.uniform(1.0, 1.8)))
         elif cls == "shelf":
-            bb, sz, h = _shelf(rng, mats, rng.uniform(0.5, 1.0), rng.uniform(1.2, min(2.0, H - 0.3)))
+            bb, sz, h = _fit(_shelf(rng, mats, rng.uniform(0.5, 1.0), rng.uniform(1.2, min(2.0, H - 0.3))))
         elif cls == "cabinet":
-            bb, sz, h = _cabinet(rng, mats, rng.uniform(0.5, 1.0), rng.uniform(0.6, 0.9))
+            bb, sz, h = _fit(_cabinet(rng, mats, rng.uniform(0.5, 1.0), rng.uniform(0.6, 0.9)))
         elif cls == "plant":
-            bb, sz, h = _plant(rng, mats)
+            bb, sz, h = _fit(_plant(rng, mats))
         else:
-            bb, sz, h = _chair(rng, mats, seat, legs)
+            bb, sz, h = _fit(_chair(rng, mats, seat, legs))
         if room.cover() + sz[0] * sz[1] / (W * D) > MAX_FLOOR_COVER + 0.05:
             continue
         r = _try_wall(rng, room, sz, h)
@@ -441,7 +453,7 @@ def _build_room_once(rng, texture, size):
     # ---- rug on free floor (the camera may pass over it)
     for _ in range(3):
         rw, rd = rng.uniform(1.0, min(2.5, W * 0.45)), rng.uniform(0.7, min(1.8, D * 0.45))
-        bb, sz, h = _rug(rng, mats, rw, rd)
+        bb, sz, h = _fit(_rug(rng, mats, rw, rd))
         fp = _try_free(rng, room, sz, h, margin=0.2, yaws=[0.0, np.pi / 2])
         if fp is not None:
             o = place(nm("rug"), "rug", bb, sz, h, fp)
@@ -463,8 +475,9 @@ def _build_room_once(rng, texture, size):
         if L < pw + 0.4:
             continue
         along = rng.uniform(pw / 2 + 0.2, L - pw / 2 - 0.2)
-        c, yaw = room.wall_pose(wall, along, 0.03)
-        pfp = _fp(c, (pw, 0.03), yaw, zc - ph / 2, zc + ph / 2)
+        bb, sz, h = _fit(_picture(rng, mats, pw, ph))
+        c, yaw = room.wall_pose(wall, along, sz[1])
+        pfp = _fp(c, sz, yaw, zc - ph / 2, zc + ph / 2)
         # probe footprint reaching 0.6 m into the room: nothing taller than the picture's bottom there
         cp, _ = room.wall_pose(wall, along, 0.6)
         probe = _fp(cp, (pw + 0.1, 0.6), yaw, 0, 0)
@@ -474,7 +487,6 @@ def _build_room_once(rng, texture, size):
         if any(pfp.overlaps(o.footprint, 0.05) for o in scene.objects
                if o.class_name == "picture" and o.footprint is not None):
             continue
-        bb, sz, h = _picture(rng, mats, pw, ph)
         scene.add(nm("picture"), "picture", bb, yaw_matrix(yaw, (c[0], c[1], zc - ph / 2)), pfp)
         n_pic += 1
     if n_pic == 0:

@@ -197,7 +197,7 @@ def handheld(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) 
     pos = np.concatenate([xy, z[:, None]], 1)
     pos[:, :2] += np.stack([_smooth_noise(rng, t, 0.003, 0.5, 2.0), _smooth_noise(rng, t, 0.003, 0.5, 2.0)], 1)
 
-    # look-at targets held for 2.5-4.5 s each, blended over ~1.2 s
+    # look-at targets held for 2.5-4.5 s each, blended over 2 s
     targets = _look_targets(layout)
     dirs = np.zeros((n, 3))
     seg_t, cur = 0.0, None
@@ -212,7 +212,7 @@ def handheld(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) 
         ok = (dist > 1.0) & ((d / dist[:, None]) @ motion > -0.2)
         if cur is not None:
             prev = (cur - p) / (np.linalg.norm(cur - p) + 1e-9)
-            ok &= (d / dist[:, None]) @ prev > 0.0
+            ok &= (d / dist[:, None]) @ prev > 0.4  # within ~65 degrees of the current target
         idx = np.nonzero(ok)[0]
         if len(idx) == 0:
             idx = np.nonzero(dist > 0.8)[0]
@@ -229,7 +229,7 @@ def handheld(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) 
             if d is None:
                 d = di
                 continue
-            a = np.clip((t[i] - ts) / 1.2, 0, 1)
+            a = np.clip((t[i] - ts) / 2.0, 0, 1)
             a = a * a * (3 - 2 * a)
             d = (1 - a) * d + a * di
             d /= np.linalg.norm(d)

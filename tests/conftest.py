@@ -1,0 +1,43 @@
+"""Shared fixtures: tiny generated sequences, made once per test session."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args, timeout=600):
+    """Run ``python -m blendslam ...``; returns CompletedProcess with text output."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "blendslam", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env=env)
+
+
+@pytest.fixture(scope="session")
+def indoor_seq(tmp_path_factory):
+    """8 frames at 160x120 (the resolution the geometry acceptance test names), 4 spp."""
+    from synth.api import generate
+    from synth.config import GenerateConfig
+
+    out = tmp_path_factory.mktemp("indoor") / "seq"
+    cfg = GenerateConfig("indoor", frames=8, seed=1, width=160, height=120, samples=4, denoise=False,
+                         surface_density=4000.0)
+    generate(cfg, out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def outdoor_seq(tmp_path_factory):
+    from synth.api import generate
+    from synth.config import GenerateConfig
+
+    out = tmp_path_factory.mktemp("outdoor") / "seq"
+    cfg = GenerateConfig("outdoor", frames=4, seed=2, width=96, height=72, samples=4, denoise=False)
+    generate(cfg, out, progress=False)
+    return out

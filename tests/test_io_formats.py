@@ -1,0 +1,67 @@
+import numpy as np
+import pytest
+
+from slam_core.errors import FormatError
+from slam_core.io.exr import read_exr, write_exr
+from slam_core.io.ply import read_ply, write_ply
+from slam_core.io.tum import read_tum, write_tum
+from slam_core.geometry import look_at_rotation, make_pose
+
+
+def test_ply_roundtrip_and_errors(tmp_path):
+    v = np.zeros(100, [("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("instance", "u2")])
+    rng = np.random.default_rng(0)
+    v["x"], v["y"], v["z"] = rng.normal(size=(3, 100))
+    v["red"] = rng.integers(0, 255, 100)
+    v["instance"] = rng.integers(0, 60000, 100)
+    p = tmp_path / "a.ply"
+    write_ply(p, v, comments=["test"])
+    back = read_ply(p)
+    assert back.dtype.names == v.dtype.names
+    for n in v.dtype.names:
+        np.testing.assert_array_equal(back[n], v[n])
+    raw = p.read_bytes()
+    (tmp_path / "trunc.ply").write_bytes(raw[:-7])
+    with pytest.raises(FormatError, match="truncated"):
+        read_ply(tmp_path / "trunc.ply")
+    (tmp_path / "foreign.ply").write_bytes(b"solid cube\nfacet normal 0 0 1\n")
+    with pytest.raises(FormatError, match="not a PLY"):
+        read_ply(tmp_path / "foreign.ply")
+    with pytest.raises(FormatError, match="not found"):
+        read_ply(tmp_path / "missing.ply")
+
+
+def test_ply_ascii_reader(tmp_path):
+    p = tmp_path / "ascii.ply"
+    p.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty uchar red\nend_header\n1.5 3\n-2 250\n")
+    v = read_ply(p)
+    np.testing.assert_allclose(v["x"], [1.5, -2])
+    np.testing.assert_array_equal(v["red"], [3, 250])
+
+
+def test_exr_roundtrip_and_corrupt(tmp_path):
+    z = np.random.default_rng(0).uniform(0, 100, (12, 17)).astype(np.float32)
+    n = np.random.default_rng(1).normal(size=(12, 17, 3)).astype(np.float32)
+    write_exr(tmp_path / "z.exr", {"Z": z})
+    write_exr(tmp_path / "n.exr", {"N": n})
+    np.testing.assert_array_equal(read_exr(tmp_path / "z.exr", "Z"), z)
+    np.testing.assert_array_equal(read_exr(tmp_path / "n.exr", "N"), n)
+    (tmp_path / "bad.exr").write_bytes((tmp_path / "z.exr").read_bytes()[:40])
+    with pytest.raises(FormatError, match="unreadable EXR"):
+        read_exr(tmp_path / "bad.exr", "Z")
+    with pytest.raises(FormatError, match="no channel"):
+        read_exr(tmp_path / "z.exr", "Q")
+
+
+def test_tum_roundtrip_quaternion_w_last_in_file(tmp_path):
+    T = np.stack([make_pose(look_at_rotation([i, 0, 1], [i + 1, 2, 0]), [i, 0, 1]) for i in range(5)])
+    ts = np.arange(5) / 10.0
+    write_tum(tmp_path / "t.txt", ts, T)
+    line = (tmp_path / "t.txt").read_text().splitlines()[0].split()
+    assert len(line) == 8
+    ts2, T2 = read_tum(tmp_path / "t.txt")
+    np.testing.assert_allclose(ts2, ts)
+    np.testing.assert_allclose(T2, T, atol=1e-8)
+    (tmp_path / "bad.txt").write_text("0.0 1 2 3\n")
+    with pytest.raises(FormatError, match="expected 8 numbers"):
+        read_tum(tmp_path / "bad.txt")
