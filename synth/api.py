@@ -91,6 +91,16 @@ def _check_out(out: Path, params: dict, resume: bool) -> int:
     return 0
 
 
+def _remove_leftovers(out: Path) -> None:
+    """A killed run can leave its scratch folder and half-written temporaries: they are never data."""
+    import shutil
+
+    for p in out.glob(".render_*"):
+        shutil.rmtree(p, ignore_errors=True)
+    for p in list(out.glob(".*.tmp*")) + list(out.glob("*/.*.tmp*")):
+        p.unlink(missing_ok=True)
+
+
 def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = True,
              on_frame: Callable[[int], None] | None = None, threads: int = 0) -> GenerateResult:
     """Generate (or, with ``resume``, finish) the sequence ``cfg`` in folder ``out``.
@@ -105,6 +115,7 @@ def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = Tr
     layout, camera, traj = plan(cfg)
     writer = SequenceWriter(out, cfg.kind)
     writer.prepare()
+    _remove_leftovers(out)
 
     import bpy
 

@@ -240,3 +240,39 @@ def test_contact_sheet(indoor_seq, tmp_path):
 
     img = read_png(tmp_path / "sheet.png")
     assert img.shape[1] >= 5 * 160 and img.std() > 10
+
+
+def test_ctrl_c_leaves_a_resumable_folder(tmp_path):
+    """A real SIGINT to a running `blendslam generate`, then --resume finishes the sequence."""
+    import signal
+    import time
+
+    out = tmp_path / "seq"
+    args = [sys.executable, "-m", "blendslam", "generate", "outdoor", "--frames", "300", "--resolution", "48x32",
+            "--samples", "2", "--no-denoise", "--quiet", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # a child of a background job inherits SIGINT ignored; give it the default a terminal would
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        meta = out / "meta.json"
+        if meta.is_file():
+            try:
+                if json.loads(meta.read_text()).get("frames_done", 0) >= 2:
+                    break
+            except json.JSONDecodeError:
+                pass
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    meta = json.loads((out / "meta.json").read_text())
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "Traceback" not in err
+    done = meta["frames_done"]
+    assert 2 <= done < 300 and not meta["complete"]
+    assert len(BlendslamSequence(out, require_complete=False)) == done
+    r = subprocess.run(args + ["--resume"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    seq = BlendslamSequence(out)
+    assert len(seq) == 300 and not list(out.glob(".render_*"))
