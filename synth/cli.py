@@ -25,7 +25,7 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hfov", dest="hfov_deg", type=float, default=None,
                    help="horizontal field of view in degrees (default 64 indoor, 80 outdoor)")
     p.add_argument("--surface-density", type=float, default=None,
-                   help="scene_points.ply samples per m^2 (default 2000 indoor, 8 outdoor)")
+                   help="scene_points.ply samples per m^2 (default 2000 indoor, 5 outdoor)")
     p.add_argument("--threads", type=int, default=0, help="render threads (0 = all cores)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -13,7 +13,7 @@ KINDS = ("indoor", "outdoor")
 PRESETS = ("standard", "fast")
 DEFAULTS = {
     "indoor": {"trajectory": "handheld", "fps": 15.0, "hfov_deg": 64.0, "surface_density": 2000.0},
-    "outdoor": {"trajectory": "drive-turn", "fps": 10.0, "hfov_deg": 80.0, "surface_density": 8.0},
+    "outdoor": {"trajectory": "drive-turn", "fps": 10.0, "hfov_deg": 80.0, "surface_density": 5.0},
 }
 
 

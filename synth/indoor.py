@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from slam_core.errors import BlendslamError
+
 from synth import materials as M
 from synth.layout import Builder, Footprint, LightSpec, SceneLayout, SceneObject
 from synth.materials import MaterialSpec
@@ -282,18 +284,22 @@ def _try_free(rng, room: _Room, size, height, margin=0.3, tries=120, yaws=None):
     return None
 
 
+class LayoutError(BlendslamError):
+    pass
+
+
 def build_room(seed: int, texture: str = "rich", size: tuple | None = None) -> SceneLayout:
     """A seeded room. ``texture``: "rich" (procedural textures) or "poor" (flat colours)."""
     if texture not in ("rich", "poor"):
         raise ValueError(f"texture must be 'rich' or 'poor', got {texture!r}")
     root = np.random.default_rng(np.random.SeedSequence([seed, 1001]))
-    for attempt in range(12):
+    for attempt in range(25):
         rng = np.random.default_rng(root.integers(2**63))
         layout = _build_room_once(rng, texture, size)
         if layout is not None:
             layout.info["layout_attempts"] = attempt + 1
             return layout
-    raise RuntimeError(f"could not lay out a room with all furniture classes for seed {seed}")
+    raise LayoutError(f"could not lay out a room with all furniture classes for seed {seed}; try another --seed")
 
 
 def _build_room_once(rng, texture, size):
@@ -426,6 +432,21 @@ def _build_room_once(rng, texture, size):
             lamp_light = LightSpec("POINT", (float(top[0]), float(top[1]), h - 0.2), energy=float(rng.uniform(25, 45)),
                                    color=(1.0, 0.85, 0.65), size=0.08)
 
+    # ---- rug on free floor (the camera may pass over it), shrinking until it fits
+    for k in range(10):
+        f = 0.88 ** k
+        rw = max(0.6, f * rng.uniform(1.0, min(2.5, W * 0.45)))
+        rd = max(0.5, f * rng.uniform(0.7, min(1.8, D * 0.45)))
+        bb, sz, h = _fit(_rug(rng, mats, rw, rd))
+        fp = _try_free(rng, room, sz, h, margin=0.2, yaws=[0.0, np.pi / 2], tries=60)
+        if fp is not None:
+            o = place(nm("rug"), "rug", bb, sz, h, fp)
+            o.blocks_camera = False
+            room.placed.append(fp)
+            break
+    else:
+        return None
+
     # ---- optional big pieces while the floor is not too full
     for cls in ("sofa", "bed", "shelf", "cabinet", "plant", "chair"):
         if room.cover() > MAX_FLOOR_COVER:
@@ -449,19 +470,6 @@ def _build_room_once(rng, texture, size):
             continue
         place(nm(cls), cls, bb, sz, h, r[0])
         room.placed.append(r[0])
-
-    # ---- rug on free floor (the camera may pass over it)
-    for _ in range(3):
-        rw, rd = rng.uniform(1.0, min(2.5, W * 0.45)), rng.uniform(0.7, min(1.8, D * 0.45))
-        bb, sz, h = _fit(_rug(rng, mats, rw, rd))
-        fp = _try_free(rng, room, sz, h, margin=0.2, yaws=[0.0, np.pi / 2])
-        if fp is not None:
-            o = place(nm("rug"), "rug", bb, sz, h, fp)
-            o.blocks_camera = False
-            room.placed.append(fp)
-            break
-    else:
-        return None
 
     # ---- pictures on walls, where nothing tall stands in front
     n_pic = 0

@@ -198,11 +198,16 @@ def build_street(seed: int, texture: str = "rich", turn: bool = True, frames: in
     paint = st.mat(MaterialSpec("marking", M.hsv(0, 0, 0.92), M.hsv(0, 0, 0.8), scale=5, roughness=0.5))
 
     # ---- terrain, road surfaces, sidewalks
-    big = 60.0
-    gx1 = (x_end if not turn else x_turn) + big
-    gy0, gy1 = -big, (y_end + big if turn else big)
-    b = Builder(); b.add(quad([(x0 - big, gy0, -0.02), (gx1, gy0, -0.02), (gx1, gy1, -0.02), (x0 - big, gy1, -0.02)]),
-                         st.mat(M.simple("grass", rng, 0.25, 0.5, 0.35, scale=2, dv=0.4)))
+    # terrain: a band around the streets (deep enough to fill the gaps between buildings, whose backs
+    # are at most SETBACK + 14 m from the centre line); nothing is sampled far behind the blocks
+    band = SETBACK + 27.0
+    grass = st.mat(M.simple("grass", rng, 0.25, 0.5, 0.35, scale=2, dv=0.4))
+    b = Builder()
+    xa_end = (x_turn + band) if turn else x_end + 30.0
+    b.add(quad([(x0 - 30, -band, -0.02), (xa_end, -band, -0.02), (xa_end, band, -0.02), (x0 - 30, band, -0.02)]), grass)
+    if turn:
+        b.add(quad([(x_turn - band, band, -0.02), (x_turn + band, band, -0.02), (x_turn + band, y_end + 30, -0.02),
+                    (x_turn - band, y_end + 30, -0.02)]), grass)
     st.add("terrain", b, blocks=False)
     xa1 = x_end if not turn else x_turn + RW
     b = Builder(); b.add(quad([(x0, -RW, 0), (xa1, -RW, 0), (xa1, RW, 0), (x0, RW, 0)]), asphalt)

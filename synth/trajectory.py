@@ -248,16 +248,25 @@ def orbit(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> 
     W, D, H = layout.info["room_size"]
     cam_z = min(1.6, H - 0.5)
     grid = _FreeGrid(layout, cam_z=cam_z)
-    c = np.array([W / 2, D / 2])
     th = np.linspace(0, 2 * np.pi, 360, endpoint=False)
     circle = np.stack([np.cos(th), np.sin(th)], 1)
-    radius = None
-    for r in np.arange(min(W, D) / 2 - WALL_CLEARANCE, 0.49, -0.05):
-        if np.all(grid.is_free(c + r * circle)):
-            radius = r
-            break
-    if radius is None:
-        raise TrajectoryError("no clear orbit around the room centre; try another --seed or --trajectory handheld")
+    # the widest clear circle: the room centre first, then centres on a 0.25 m grid (nearest first)
+    centres = [np.array([W / 2, D / 2])]
+    gx, gy = np.meshgrid(np.arange(1.0, W - 0.99, 0.25), np.arange(1.0, D - 0.99, 0.25))
+    grid_c = np.stack([gx.ravel(), gy.ravel()], 1)
+    grid_c = grid_c[np.argsort(np.linalg.norm(grid_c - centres[0], axis=1))]
+    centres += list(grid_c)
+    best = (None, 0.0)
+    for c in centres:
+        r_max = min(c[0], W - c[0], c[1], D - c[1]) - WALL_CLEARANCE
+        for r in np.arange(r_max, max(0.49, best[1]), -0.05):
+            if np.all(grid.is_free(c + r * circle)):
+                if r > best[1] + 0.1 or best[0] is None:
+                    best = (c, r)
+                break
+    c, radius = best
+    if c is None:
+        raise TrajectoryError("no clear orbit in this room; try another --seed or --trajectory handheld")
     t = np.arange(n) / fps
     v = rng.uniform(0.3, 0.45)
     phi0, sign = rng.uniform(0, 2 * np.pi), rng.choice([-1.0, 1.0])
