@@ -57,18 +57,28 @@ def test_depth_backprojects_onto_the_true_surface(indoor_seq):
 
 
 def test_depth_warps_between_frames(indoor_seq):
+    """Depth of frame i, moved to frame j with the GT poses, agrees with frame j's depth."""
     seq = BlendslamSequence(indoor_seq)
     fi, fj = seq[0], seq[len(seq) - 1]
     Xw, m = _world_points(seq, fi)
     T_cam_world = np.linalg.inv(fj.T_world_cam)
     Xc = Xw @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
     uv, z = seq.camera.project(Xc)
-    u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-    inb = (z > 0) & (u >= 0) & (u < seq.camera.width) & (v >= 0) & (v < seq.camera.height)
-    diff = np.abs(fj.depth[v[inb], u[inb]] - z[inb])
+    W, H = seq.camera.width, seq.camera.height
+    inb = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] < H - 1)
     assert inb.mean() > 0.5
-    # nearest-pixel lookup: agreement within 2 cm for most pixels (edges and occlusions are the rest)
-    assert np.median(diff) < 0.01 and (diff < 0.02).mean() > 0.85
+    u, v, z, inst_i = uv[inb, 0], uv[inb, 1], z[inb], fi.instance[m][inb]
+    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    a, b = u - u0, v - v0
+    corners = [(v0, u0), (v0, u0 + 1), (v0 + 1, u0), (v0 + 1, u0 + 1)]
+    # bilinear depth where all four neighbours show the same surface (same instance, not occluded)
+    same = np.all([fj.instance[r, c] == inst_i for r, c in corners], axis=0)
+    d = ((1 - a) * (1 - b) * fj.depth[v0, u0] + a * (1 - b) * fj.depth[v0, u0 + 1]
+         + (1 - a) * b * fj.depth[v0 + 1, u0] + a * b * fj.depth[v0 + 1, u0 + 1])
+    diff = np.abs(d - z)[same]
+    assert same.mean() > 0.7
+    print(f"warp 0->{len(seq) - 1}: median {np.median(diff):.5f} m, p90 {np.percentile(diff, 90):.5f} m, n={diff.size}")
+    assert np.median(diff) < 0.002 and np.percentile(diff, 90) < 0.01
 
 
 def test_planar_depth_reads_constant_on_a_fronto_parallel_plane(tmp_path):
