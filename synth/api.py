@@ -7,7 +7,7 @@ and from ``synth/generate_script.py`` (plain Python with the bpy module, or ``bl
 from __future__ import annotations
 
 import math
-import os
+import signal
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -91,6 +91,36 @@ def _check_out(out: Path, params: dict, resume: bool) -> int:
     return 0
 
 
+class _StopAfterFrame:
+    """Ctrl-C during a run sets a flag; the loop stops once the current frame is on disk.
+
+    A KeyboardInterrupt raised inside Blender's render callback would be swallowed by the operator
+    (the frame then half-rendered); so the signal only asks, and the loop answers between frames.
+    A second Ctrl-C stops at once (the frame in progress is then simply not written).
+    """
+
+    def __enter__(self):
+        self.requested = False
+        self.prev = None
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self.prev = signal.signal(signal.SIGINT, self._handler)
+        except ValueError:  # not the main thread: leave signals alone
+            pass
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nstopping after this frame (Ctrl-C again to stop at once)", file=sys.stderr)
+
+    def __exit__(self, *exc):
+        if self.prev is not None:
+            signal.signal(signal.SIGINT, self.prev)
+        return False
+
+
 def _remove_leftovers(out: Path) -> None:
     """A killed run can leave its scratch folder and half-written temporaries: they are never data."""
     import shutil
@@ -119,8 +149,8 @@ def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = Tr
 
     import bpy
 
-    from synth.blender.render import RenderSettings, configure, render_frame
-    from synth.blender.scene import add_camera, build_scene, reset_scene, set_camera_pose
+    from synth.blender.render import RenderSettings, configure
+    from synth.blender.scene import add_camera, build_scene, reset_scene
 
     extra = {
         "blender_version": bpy.app.version_string,
@@ -155,20 +185,10 @@ def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = Tr
 
     bar = Progress(cfg.frames, desc=f"generate {cfg.kind}", initial=start, enabled=progress)
     tmpdir = Path(tempfile.mkdtemp(prefix=".render_", dir=out))
-    i = start
     try:
-        for i in range(start, cfg.frames):
-            T = traj.T_world_cam[i]
-            set_camera_pose(cam_obj, T)
-            fr = render_frame(scene, tmpdir / f"frame{i:06d}.exr")
-            R = T[:3, :3]
-            normal_cam = (fr.normal_world.reshape(-1, 3) @ R).reshape(fr.normal_world.shape)
-            writer.write_frame(i, fr.rgb, fr.depth, normal_cam, fr.instance, class_of[fr.instance])
-            writer.write_index_files(traj.timestamps, traj.T_world_cam, i + 1)
-            writer.write_meta(params, i + 1, cfg.frames, i + 1 == cfg.frames, extra)
-            bar.update()
-            if on_frame is not None:
-                on_frame(i)
+        with _StopAfterFrame() as stop:
+            _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar,
+                           on_frame, stop)
     except KeyboardInterrupt:
         bar.close()
         done = writer.read_meta().get("frames_done", 0)
@@ -180,3 +200,22 @@ def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = Tr
             p.unlink()
         tmpdir.rmdir()
     return GenerateResult(out, cfg.frames, True, bar.rate(), n_points)
+
+
+def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar, on_frame, stop):
+    from synth.blender.render import render_frame
+    from synth.blender.scene import set_camera_pose
+
+    for i in range(start, cfg.frames):
+        T = traj.T_world_cam[i]
+        set_camera_pose(cam_obj, T)
+        fr = render_frame(scene, tmpdir / f"frame{i:06d}.exr")
+        normal_cam = (fr.normal_world.reshape(-1, 3) @ T[:3, :3]).reshape(fr.normal_world.shape)
+        writer.write_frame(i, fr.rgb, fr.depth, normal_cam, fr.instance, class_of[fr.instance])
+        writer.write_index_files(traj.timestamps, traj.T_world_cam, i + 1)
+        writer.write_meta(params, i + 1, cfg.frames, i + 1 == cfg.frames, extra)
+        bar.update()
+        if on_frame is not None:
+            on_frame(i)
+        if stop.requested and i + 1 < cfg.frames:
+            raise KeyboardInterrupt

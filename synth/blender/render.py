@@ -9,8 +9,13 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from slam_core.errors import BlendslamError
 from slam_core.io.exr import read_exr_channels
 from synth.materials import linear_to_srgb
+
+class RenderError(BlendslamError):
+    pass
+
 
 #: depth at or beyond this (Cycles writes 1e10 for the background) is "no surface"
 BACKGROUND_DEPTH = 1e9
@@ -111,16 +116,22 @@ def _quiet_render(scene):
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 1)
-            bpy.ops.render.render(write_still=True, scene=scene.name)
+            result = bpy.ops.render.render(write_still=True, scene=scene.name)
     finally:
         os.dup2(fd, 1)
         os.close(fd)
+    if result != {"FINISHED"}:
+        raise RenderError(f"Cycles did not finish the frame ({', '.join(sorted(result))})")
 
 
 def render_frame(scene: bpy.types.Scene, tmp_exr: Path) -> RenderedFrame:
     scene.render.filepath = str(tmp_exr)
     scene.render.use_file_extension = False
+    if tmp_exr.exists():
+        tmp_exr.unlink()
     _quiet_render(scene)
+    if not tmp_exr.is_file():
+        raise RenderError(f"Cycles wrote no image for this frame ({tmp_exr.name})")
     ch = read_exr_channels(tmp_exr)
     tmp_exr.unlink()
     prefix = "ViewLayer."
