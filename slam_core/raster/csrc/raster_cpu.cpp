@@ -1,0 +1,332 @@
+// Tile-based alpha compositing of projected 2D Gaussians on the CPU (OpenMP over 16x16 tiles).
+//
+// The projection (3D -> 2D means, conics, depths, radii) is done in torch by the caller; this file
+// only bins Gaussians into tiles, sorts each tile's list front to back and composites, forward and
+// backward. Semantics follow 3D Gaussian Splatting: alpha = min(0.99, o * exp(power)), Gaussians with
+// alpha < 1/255 are skipped, a pixel stops before the Gaussian that would bring its transmittance
+// below 1e-4. Pixel (u, v) has its centre at integer coordinates (OpenCV convention).
+#include <torch/extension.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <numeric>
+#include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+namespace {
+
+constexpr int TILE = 16;
+constexpr float ALPHA_MIN = 1.0f / 255.0f;
+constexpr float ALPHA_MAX = 0.99f;
+constexpr float T_MIN = 1e-4f;
+
+inline int nthreads() {
+#ifdef _OPENMP
+  return omp_get_max_threads();
+#else
+  return 1;
+#endif
+}
+
+inline int thread_id() {
+#ifdef _OPENMP
+  return omp_get_thread_num();
+#else
+  return 0;
+#endif
+}
+
+void check_cpu_f32(const torch::Tensor& t, const char* name) {
+  TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
+  TORCH_CHECK(t.scalar_type() == torch::kFloat32, name, " must be float32");
+  TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
+}
+
+// log(ALPHA_MIN / o) minus a margin: power below this gives alpha < 1/255 whatever rounding exp does,
+// so the exp is skipped; near the threshold the exact test below still decides.
+std::vector<float> power_floor(const float* op, int64_t N) {
+  std::vector<float> p(N);
+  for (int64_t i = 0; i < N; ++i) p[i] = op[i] > 0.0f ? std::log(ALPHA_MIN / op[i]) - 1e-3f : 1.0f;
+  return p;
+}
+
+}  // namespace
+
+// Bin Gaussians into tiles and sort every tile's list by depth (ties by index, so results are
+// deterministic). Returns (tile_ranges [n_tiles, 2] int32, sorted_ids [M] int32).
+std::vector<torch::Tensor> bin_and_sort(torch::Tensor means2d, torch::Tensor depths, torch::Tensor radii,
+                                        int64_t width, int64_t height) {
+  check_cpu_f32(means2d, "means2d");
+  check_cpu_f32(depths, "depths");
+  TORCH_CHECK(radii.scalar_type() == torch::kInt32 && radii.is_contiguous(), "radii must be contiguous int32");
+  const int64_t N = means2d.size(0);
+  const int tx = (width + TILE - 1) / TILE, ty = (height + TILE - 1) / TILE, n_tiles = tx * ty;
+  const float* m = means2d.data_ptr<float>();
+  const int32_t* r = radii.data_ptr<int32_t>();
+  std::vector<int32_t> rect(4 * N);
+  std::vector<int64_t> counts(n_tiles + 1, 0);
+  for (int64_t i = 0; i < N; ++i) {
+    int x0 = 0, x1 = 0, y0 = 0, y1 = 0;
+    if (r[i] > 0) {
+      const float mx = m[2 * i], my = m[2 * i + 1], rad = (float)r[i];
+      x0 = std::min(tx, std::max(0, (int)std::floor((mx - rad) / TILE)));
+      x1 = std::min(tx, std::max(0, (int)std::floor((mx + rad) / TILE) + 1));
+      y0 = std::min(ty, std::max(0, (int)std::floor((my - rad) / TILE)));
+      y1 = std::min(ty, std::max(0, (int)std::floor((my + rad) / TILE) + 1));
+    }
+    rect[4 * i] = x0; rect[4 * i + 1] = x1; rect[4 * i + 2] = y0; rect[4 * i + 3] = y1;
+    for (int y = y0; y < y1; ++y)
+      for (int x = x0; x < x1; ++x) counts[y * tx + x + 1]++;
+  }
+  for (int t = 0; t < n_tiles; ++t) counts[t + 1] += counts[t];
+  const int64_t M = counts[n_tiles];
+  auto sorted = torch::empty({M}, torch::dtype(torch::kInt32));
+  auto ranges = torch::empty({n_tiles, 2}, torch::dtype(torch::kInt32));
+  int32_t* ids = sorted.data_ptr<int32_t>();
+  int32_t* rg = ranges.data_ptr<int32_t>();
+  std::vector<int64_t> fill(counts.begin(), counts.end() - 1);
+  for (int64_t i = 0; i < N; ++i)
+    for (int y = rect[4 * i + 2]; y < rect[4 * i + 3]; ++y)
+      for (int x = rect[4 * i]; x < rect[4 * i + 1]; ++x) ids[fill[y * tx + x]++] = (int32_t)i;
+  const float* d = depths.data_ptr<float>();
+#pragma omp parallel for schedule(dynamic, 4)
+  for (int t = 0; t < n_tiles; ++t) {
+    rg[2 * t] = (int32_t)counts[t];
+    rg[2 * t + 1] = (int32_t)counts[t + 1];
+    std::stable_sort(ids + counts[t], ids + counts[t + 1], [d](int32_t a, int32_t b) { return d[a] < d[b]; });
+  }
+  return {ranges, sorted};
+}
+
+// Forward compositing. feats [N, C]; bg [C]. Returns
+// (out [H, W, C], alpha [H, W], final_T [H, W], n_contrib [H, W] int32, topk_ids [H, W, K] int32,
+//  topk_w [H, W, K]).
+std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
+                                             torch::Tensor feats, torch::Tensor bg, torch::Tensor tile_ranges,
+                                             torch::Tensor sorted_ids, int64_t width, int64_t height, int64_t topk) {
+  check_cpu_f32(means2d, "means2d");
+  check_cpu_f32(conics, "conics");
+  check_cpu_f32(opacities, "opacities");
+  check_cpu_f32(feats, "feats");
+  check_cpu_f32(bg, "bg");
+  const int C = feats.size(1);
+  const int K = (int)topk;
+  TORCH_CHECK(C >= 1 && C <= 64, "feats must have 1..64 channels");
+  TORCH_CHECK(K >= 0 && K <= 32, "topk must be 0..32");
+  const int tx = (width + TILE - 1) / TILE, ty = (height + TILE - 1) / TILE;
+  auto out = torch::empty({height, width, C}, torch::dtype(torch::kFloat32));
+  auto alpha_img = torch::empty({height, width}, torch::dtype(torch::kFloat32));
+  auto finalT = torch::empty({height, width}, torch::dtype(torch::kFloat32));
+  auto ncon = torch::empty({height, width}, torch::dtype(torch::kInt32));
+  auto tk_ids = torch::empty({height, width, std::max(K, 1)}, torch::dtype(torch::kInt32));
+  auto tk_w = torch::empty({height, width, std::max(K, 1)}, torch::dtype(torch::kFloat32));
+  const float *m = means2d.data_ptr<float>(), *cn = conics.data_ptr<float>(), *op = opacities.data_ptr<float>();
+  const float *f = feats.data_ptr<float>(), *bgp = bg.data_ptr<float>();
+  const int32_t *rg = tile_ranges.data_ptr<int32_t>(), *ids = sorted_ids.data_ptr<int32_t>();
+  float *o = out.data_ptr<float>(), *a_img = alpha_img.data_ptr<float>(), *fT = finalT.data_ptr<float>();
+  int32_t *nc = ncon.data_ptr<int32_t>(), *tki = tk_ids.data_ptr<int32_t>();
+  float* tkw = tk_w.data_ptr<float>();
+  const int KS = std::max(K, 1);
+  const std::vector<float> pminv = power_floor(op, means2d.size(0));
+  const float* pmin = pminv.data();
+  // Gaussian-major within a tile: each Gaussian's parameters are read once per tile and every pixel
+  // of the tile is updated in order; per pixel this is exactly the front-to-back loop of 3DGS.
+#pragma omp parallel
+  {
+    std::vector<float> Tpx(TILE * TILE), acc((size_t)TILE * TILE * C), lkw((size_t)TILE * TILE * KS);
+    std::vector<int32_t> last(TILE * TILE), lki((size_t)TILE * TILE * KS);
+    std::vector<uint8_t> done(TILE * TILE);
+#pragma omp for schedule(dynamic, 1)
+    for (int t = 0; t < tx * ty; ++t) {
+      const int bx = (t % tx) * TILE, by = (t / tx) * TILE;
+      const int tw = std::min<int>(TILE, width - bx), th = std::min<int>(TILE, height - by);
+      const int npx = tw * th;
+      const int s0 = rg[2 * t], s1 = rg[2 * t + 1];
+      std::fill(Tpx.begin(), Tpx.begin() + npx, 1.0f);
+      std::fill(acc.begin(), acc.begin() + (size_t)npx * C, 0.0f);
+      std::fill(last.begin(), last.begin() + npx, s0);
+      std::fill(done.begin(), done.begin() + npx, (uint8_t)0);
+      std::fill(lkw.begin(), lkw.begin() + (size_t)npx * KS, 0.0f);
+      std::fill(lki.begin(), lki.begin() + (size_t)npx * KS, -1);
+      int active = npx;
+      for (int j = s0; j < s1 && active > 0; ++j) {
+        const int g = ids[j];
+        const float mx = m[2 * g], my = m[2 * g + 1];
+        const float ca = cn[3 * g], cb = cn[3 * g + 1], cc = cn[3 * g + 2], og = op[g], pm = pmin[g];
+        const float* fg = f + (int64_t)g * C;
+        for (int ly = 0; ly < th; ++ly) {
+          const float dy = (float)(by + ly) - my;
+          for (int lx = 0; lx < tw; ++lx) {
+            const int k = ly * tw + lx;
+            if (done[k]) continue;
+            const float dx = (float)(bx + lx) - mx;
+            const float power = -0.5f * (ca * dx * dx + cc * dy * dy) - cb * dx * dy;
+            if (power > 0.0f || power < pm) continue;  // pmin: below it alpha < 1/255 for sure
+            const float alpha = std::min(ALPHA_MAX, og * std::exp(power));
+            if (alpha < ALPHA_MIN) continue;
+            const float test_T = Tpx[k] * (1.0f - alpha);
+            if (test_T < T_MIN) { done[k] = 1; --active; continue; }
+            const float w = alpha * Tpx[k];
+            float* ak = acc.data() + (size_t)k * C;
+            for (int c = 0; c < C; ++c) ak[c] += w * fg[c];
+            if (K > 0) {
+              int32_t* pk_i = lki.data() + (size_t)k * KS;
+              float* pk_w = lkw.data() + (size_t)k * KS;
+              if (w > pk_w[K - 1]) {  // keep the K largest weights, sorted descending
+                int q = K - 1;
+                while (q > 0 && pk_w[q - 1] < w) { pk_w[q] = pk_w[q - 1]; pk_i[q] = pk_i[q - 1]; --q; }
+                pk_w[q] = w; pk_i[q] = g;
+              }
+            }
+            Tpx[k] = test_T;
+            last[k] = j + 1;
+          }
+        }
+      }
+      for (int ly = 0; ly < th; ++ly) {
+        for (int lx = 0; lx < tw; ++lx) {
+          const int k = ly * tw + lx;
+          const int64_t pix = (int64_t)(by + ly) * width + bx + lx;
+          float* op_px = o + pix * C;
+          for (int c = 0; c < C; ++c) op_px[c] = acc[(size_t)k * C + c] + Tpx[k] * bgp[c];
+          a_img[pix] = 1.0f - Tpx[k];
+          fT[pix] = Tpx[k];
+          nc[pix] = last[k];
+          if (K > 0) {
+            std::copy(lkw.begin() + (size_t)k * KS, lkw.begin() + (size_t)(k + 1) * KS, tkw + pix * KS);
+            std::copy(lki.begin() + (size_t)k * KS, lki.begin() + (size_t)(k + 1) * KS, tki + pix * KS);
+          }
+        }
+      }
+    }
+  }
+  if (K == 0) {
+    tk_ids = tk_ids.narrow(2, 0, 0);
+    tk_w = tk_w.narrow(2, 0, 0);
+  }
+  return {out, alpha_img, finalT, ncon, tk_ids, tk_w};
+}
+
+// Backward. grad_out [H, W, C], grad_alpha [H, W]. Returns grads of
+// (means2d [N, 2], conics [N, 3], opacities [N], feats [N, C]).
+std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
+                                              torch::Tensor feats, torch::Tensor bg, torch::Tensor tile_ranges,
+                                              torch::Tensor sorted_ids, torch::Tensor finalT, torch::Tensor ncon,
+                                              torch::Tensor grad_out, torch::Tensor grad_alpha, int64_t width,
+                                              int64_t height) {
+  check_cpu_f32(grad_out, "grad_out");
+  check_cpu_f32(grad_alpha, "grad_alpha");
+  const int64_t N = means2d.size(0);
+  const int C = feats.size(1);
+  const int tx = (width + TILE - 1) / TILE, ty = (height + TILE - 1) / TILE;
+  const int P = 6 + C;  // per-Gaussian grad slots: mean(2) conic(3) opacity(1) feats(C)
+  const int nt = nthreads();
+  std::vector<float> local((size_t)nt * N * P, 0.0f);
+  const float *m = means2d.data_ptr<float>(), *cn = conics.data_ptr<float>(), *op = opacities.data_ptr<float>();
+  const float *f = feats.data_ptr<float>(), *bgp = bg.data_ptr<float>();
+  const int32_t *rg = tile_ranges.data_ptr<int32_t>(), *ids = sorted_ids.data_ptr<int32_t>();
+  const float *fT = finalT.data_ptr<float>(), *go = grad_out.data_ptr<float>(), *ga = grad_alpha.data_ptr<float>();
+  const int32_t* nc = ncon.data_ptr<int32_t>();
+  const std::vector<float> pminv = power_floor(op, N);
+  const float* pmin = pminv.data();
+#pragma omp parallel
+  {
+    float* G = local.data() + (size_t)thread_id() * N * P;
+    std::vector<float> Tpx(TILE * TILE), behind((size_t)TILE * TILE * C), behind_a(TILE * TILE), gl(P);
+    std::vector<int32_t> ncl(TILE * TILE);
+#pragma omp for schedule(dynamic, 1)
+    for (int t = 0; t < tx * ty; ++t) {
+      const int bx = (t % tx) * TILE, by = (t / tx) * TILE;
+      const int tw = std::min<int>(TILE, width - bx), th = std::min<int>(TILE, height - by);
+      const int s0 = rg[2 * t];
+      int jmax = s0;
+      for (int ly = 0; ly < th; ++ly)
+        for (int lx = 0; lx < tw; ++lx) {
+          const int k = ly * tw + lx;
+          const int64_t pix = (int64_t)(by + ly) * width + bx + lx;
+          Tpx[k] = fT[pix];
+          ncl[k] = nc[pix];
+          jmax = std::max(jmax, ncl[k]);
+          for (int c = 0; c < C; ++c) behind[(size_t)k * C + c] = bgp[c];
+          behind_a[k] = 0.0f;
+        }
+      // back to front: each pixel sees the Gaussians it composited, in reverse order
+      for (int j = jmax - 1; j >= s0; --j) {
+        const int g = ids[j];
+        const float mx = m[2 * g], my = m[2 * g + 1];
+        const float ca = cn[3 * g], cb = cn[3 * g + 1], cc = cn[3 * g + 2], og = op[g], pm = pmin[g];
+        const float* fg = f + (int64_t)g * C;
+        std::fill(gl.begin(), gl.end(), 0.0f);
+        bool touched = false;
+        for (int ly = 0; ly < th; ++ly) {
+          const float dy = (float)(by + ly) - my;
+          for (int lx = 0; lx < tw; ++lx) {
+            const int k = ly * tw + lx;
+            if (j >= ncl[k]) continue;
+            const float dx = (float)(bx + lx) - mx;
+            const float power = -0.5f * (ca * dx * dx + cc * dy * dy) - cb * dx * dy;
+            if (power > 0.0f || power < pm) continue;
+            const float Gs = std::exp(power);
+            const float raw = og * Gs;
+            const float alpha = std::min(ALPHA_MAX, raw);
+            if (alpha < ALPHA_MIN) continue;
+            touched = true;
+            const int64_t pix = (int64_t)(by + ly) * width + bx + lx;
+            const float* dout = go + pix * C;
+            float T = Tpx[k] / (1.0f - alpha);
+            Tpx[k] = T;
+            const float w = alpha * T;
+            float* bk = behind.data() + (size_t)k * C;
+            float dalpha = 0.0f;
+            for (int c = 0; c < C; ++c) {
+              gl[6 + c] += w * dout[c];
+              dalpha += (fg[c] - bk[c]) * dout[c];
+              bk[c] = alpha * fg[c] + (1.0f - alpha) * bk[c];
+            }
+            dalpha += (1.0f - behind_a[k]) * ga[pix];
+            behind_a[k] = alpha + (1.0f - alpha) * behind_a[k];
+            dalpha *= T;
+            if (raw >= ALPHA_MAX) continue;  // clamped: no gradient to opacity or shape
+            gl[5] += Gs * dalpha;
+            const float dpow = raw * dalpha;
+            gl[0] += dpow * (ca * dx + cb * dy);
+            gl[1] += dpow * (cb * dx + cc * dy);
+            gl[2] += dpow * (-0.5f * dx * dx);
+            gl[3] += dpow * (-dx * dy);
+            gl[4] += dpow * (-0.5f * dy * dy);
+          }
+        }
+        if (touched) {
+          float* Gg = G + (int64_t)g * P;
+          for (int q = 0; q < P; ++q) Gg[q] += gl[q];
+        }
+      }
+    }
+  }
+  auto gm = torch::zeros({N, 2}, torch::dtype(torch::kFloat32));
+  auto gc = torch::zeros({N, 3}, torch::dtype(torch::kFloat32));
+  auto gop = torch::zeros({N}, torch::dtype(torch::kFloat32));
+  auto gf = torch::zeros({N, C}, torch::dtype(torch::kFloat32));
+  float *pm = gm.data_ptr<float>(), *pc = gc.data_ptr<float>(), *po = gop.data_ptr<float>(), *pf = gf.data_ptr<float>();
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < N; ++i) {
+    for (int th = 0; th < nt; ++th) {
+      const float* Gg = local.data() + ((size_t)th * N + i) * P;
+      pm[2 * i] += Gg[0]; pm[2 * i + 1] += Gg[1];
+      pc[3 * i] += Gg[2]; pc[3 * i + 1] += Gg[3]; pc[3 * i + 2] += Gg[4];
+      po[i] += Gg[5];
+      for (int c = 0; c < C; ++c) pf[i * C + c] += Gg[6 + c];
+    }
+  }
+  return {gm, gc, gop, gf};
+}
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, mod) {
+  mod.def("bin_and_sort", &bin_and_sort, "bin Gaussians into 16x16 tiles, sort each tile by depth");
+  mod.def("rasterize_forward", &rasterize_forward, "tile-based alpha compositing, forward");
+  mod.def("rasterize_backward", &rasterize_backward, "tile-based alpha compositing, backward");
+}

@@ -1,0 +1,90 @@
+"""EWA projection of 3D Gaussians to image-plane Gaussians, in torch (differentiable by autograd)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from slam_core.errors import BlendslamError
+
+
+class RasterError(BlendslamError):
+    pass
+
+
+def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
+    """Quaternions (w, x, y, z) [N, 4], any norm > 0 -> rotation matrices [N, 3, 3]."""
+    q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1).reshape(*q.shape[:-1], 3, 3)
+
+
+def covariance_3d(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
+    """Sigma = R S S^T R^T; quats [N, 4] (w first), scales [N, 3] -> [N, 3, 3]."""
+    M = quat_to_rotmat(quats) * scales[:, None, :]
+    return M @ M.transpose(-1, -2)
+
+
+@dataclass
+class Projected:
+    means2d: torch.Tensor   # [N, 2] pixels (OpenCV: integer = pixel centre)
+    conics: torch.Tensor    # [N, 3] inverse 2D covariance (a, b, c) of [[a, b], [b, c]]
+    depths: torch.Tensor    # [N] camera z
+    radii: torch.Tensor     # [N] int32 pixel radius (3 sigma); 0 = culled
+
+
+def check_gaussians(means, quats, scales, opacities, colors) -> None:
+    n = means.shape[0]
+    shapes = {"means": (means, (n, 3)), "quats": (quats, (n, 4)), "scales": (scales, (n, 3)),
+              "opacities": (opacities, (n,)), "colors": (colors, (n, None))}
+    for name, (t, shape) in shapes.items():
+        if t.dim() != len(shape) or any(s is not None and a != s for a, s in zip(t.shape, shape)):
+            raise RasterError(f"{name} has shape {tuple(t.shape)}, expected {tuple(s if s else 'C' for s in shape)}")
+        bad = ~torch.isfinite(t.detach())
+        if bool(bad.any()):
+            rows = int(bad.reshape(n, -1).any(-1).sum()) if n else 0
+            raise RasterError(f"{name}: {rows} Gaussian(s) with NaN or infinite values")
+    if n and bool((torch.linalg.norm(quats.detach(), dim=-1) < 1e-12).any()):
+        raise RasterError("quats: zero-length rotation quaternion")
+    if n and bool((scales.detach() < 0).any()):
+        raise RasterError("scales: negative scale")
+
+
+def project(means, quats, scales, T_cam_world, fx, fy, cx, cy, width, height, near=0.01, dilation=0.3) -> Projected:
+    """Project Gaussians into a camera. T_cam_world [4, 4] (world -> camera, OpenCV axes)."""
+    R, t = T_cam_world[:3, :3], T_cam_world[:3, 3]
+    p = means @ R.T + t
+    x, y, z = p.unbind(-1)
+    in_front = z > near
+    zc = torch.where(in_front, z, torch.full_like(z, 1.0))
+    # bound the Jacobian for Gaussians far outside the view (as 3DGS does: 1.3 x the image extent)
+    lim_x = 1.3 * max(cx + 0.5, width - 0.5 - cx) / fx
+    lim_y = 1.3 * max(cy + 0.5, height - 0.5 - cy) / fy
+    tx = (x / zc).clamp(-lim_x, lim_x) * zc
+    ty = (y / zc).clamp(-lim_y, lim_y) * zc
+    zero = torch.zeros_like(zc)
+    J = torch.stack([fx / zc, zero, -fx * tx / (zc * zc), zero, fy / zc, -fy * ty / (zc * zc)], -1).reshape(-1, 2, 3)
+    cov_cam = R @ covariance_3d(quats, scales) @ R.T
+    cov2 = J @ cov_cam @ J.transpose(-1, -2)
+    a = cov2[:, 0, 0] + dilation
+    b = cov2[:, 0, 1]
+    c = cov2[:, 1, 1] + dilation
+    det = a * c - b * b
+    ok = in_front & (det > 1e-12)
+    det_safe = torch.where(ok, det, torch.ones_like(det))
+    conics = torch.stack([c / det_safe, -b / det_safe, a / det_safe], -1)
+    means2d = torch.stack([fx * x / zc + cx, fy * y / zc + cy], -1)
+    with torch.no_grad():
+        mid = 0.5 * (a + c)
+        lam = mid + torch.sqrt((mid * mid - det).clamp(min=0.1))
+        radius = torch.ceil(3.0 * torch.sqrt(lam))
+        mx, my = means2d[:, 0], means2d[:, 1]
+        on_image = (mx + radius > -0.5) & (mx - radius < width - 0.5) & (my + radius > -0.5) & (my - radius < height - 0.5)
+        keep = ok & on_image & torch.isfinite(radius)
+        radii = torch.where(keep, radius, torch.zeros_like(radius)).to(torch.int32)
+    return Projected(means2d, conics, z, radii)
