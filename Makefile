@@ -7,11 +7,11 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
-# libusb-1.0-0: open3d; libgomp1: open3d/torch OpenMP; the X/GL client libraries are loaded by bpy.
-APT_PACKAGES := libusb-1.0-0 libgomp1 libx11-6 libxrender1 libxxf86vm1 libxfixes3 libxi6 libxkbcommon0 libsm6 libgl1 libegl1
+# libusb-1.0-0: open3d; libgomp1: OpenMP; g++: the rasterizer extension; X/GL client libraries: bpy.
+APT_PACKAGES := libusb-1.0-0 libgomp1 g++ libx11-6 libxrender1 libxxf86vm1 libxfixes3 libxi6 libxkbcommon0 libsm6 libgl1 libegl1
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast system-deps venv clean
+.PHONY: demo test system-deps venv clean
 
 system-deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -23,12 +23,18 @@ system-deps:
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
+	@command -v $(PYTHON) >/dev/null || { \
+	  echo "$(PYTHON) not found: installing Debian's python3.11"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq python3.11 python3.11-venv python3.11-dev >/dev/null; }
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (bpy 5.0.1 needs Python 3.11)"; exit 2; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# the CPU build of torch first (a plain 'torch' would pull a multi-GB CUDA build)
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q -e ".[test]"
+	# the compiled CPU rasterizer (C++/OpenMP torch extension), built once here
+	$(PY) -m slam_core.raster.build
 	@touch $(STAMP)
 
 venv: $(STAMP)

@@ -49,6 +49,19 @@ class PinholeCamera:
         except (TypeError, ValueError) as e:
             raise FormatError(f"{source}: bad value ({e})") from None
 
+    def resized(self, width: int, height: int) -> "PinholeCamera":
+        """The camera of the image resized to ``width`` x ``height`` (pixel-centre exact: the edge of
+        the image, at -0.5 and W - 0.5, maps to the new edges)."""
+        sx, sy = width / self.width, height / self.height
+        return PinholeCamera(int(width), int(height), self.fx * sx, self.fy * sy,
+                             (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> "PinholeCamera":
+        """The camera of the crop whose top-left pixel is (x0, y0) of this image."""
+        if x0 < 0 or y0 < 0 or x0 + width > self.width or y0 + height > self.height:
+            raise FormatError(f"crop {width}x{height}+{x0}+{y0} is outside the {self.width}x{self.height} image")
+        return PinholeCamera(int(width), int(height), self.fx, self.fy, self.cx - x0, self.cy - y0)
+
     def pixel_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """u, v of every pixel centre, each [H, W]."""
         return np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))

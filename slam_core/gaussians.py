@@ -1,0 +1,223 @@
+"""The Gaussian map shared by MonoEM-GS and S3PO-GS, and its files.
+
+Fields are activated values (scales in metres, unit quaternions w first, opacities in [0, 1],
+colours in [0, 1]); optimisers work on ``log_scales`` / ``logit_opacities`` views they make
+themselves. Every per-Gaussian field has the same first dimension; selection, removal and
+concatenation keep them aligned.
+
+Files:
+  * ``save_ply`` / ``load_ply``: the INRIA 3DGS layout (``x y z nx ny nz f_dc_0..2 f_rest_0..44
+    opacity scale_0..2 rot_0..3``, float32, opacity as a logit, scales as logs, rot_0 = w), so
+    standard splat viewers open it; extra ``class_id`` (int) property; our normals in nx ny nz;
+    features in a sidecar ``<name>.features.npy``.
+  * ``save_state`` / ``load_state``: lossless ``.npz`` of every field including the statistics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slam_core.errors import FormatError
+from slam_core.io.ply import read_ply, write_ply
+
+SH_C0 = 0.28209479177387814
+STATE_FORMAT = "blendslam-gaussian-map"
+STATE_VERSION = 1
+
+
+@dataclass
+class GaussianMap:
+    means: torch.Tensor          # [N, 3] world, metres
+    scales: torch.Tensor         # [N, 3] standard deviations along the local axes, metres
+    rotations: torch.Tensor      # [N, 4] unit quaternions (w, x, y, z)
+    colors: torch.Tensor         # [N, 3] in [0, 1]
+    opacities: torch.Tensor      # [N] in [0, 1]
+    normals: torch.Tensor        # [N, 3] unit (0 where unknown)
+    class_ids: torch.Tensor      # [N] int64, -1 = unknown
+    n_obs: torch.Tensor          # [N] int64 observation count
+    weight: torch.Tensor         # [N] accumulated fusion weight
+    kf_birth: torch.Tensor       # [N] int64 keyframe that created the Gaussian (-1 = none)
+    features: torch.Tensor | None = None  # [N, D] fixed per-Gaussian features (open-set queries)
+
+    # ------------------------------------------------------------------ construction
+    @staticmethod
+    def empty(feature_dim: int = 0, dtype=torch.float32, device="cpu") -> "GaussianMap":
+        return GaussianMap.create(torch.zeros(0, 3, dtype=dtype, device=device),
+                                  features=torch.zeros(0, feature_dim, dtype=dtype, device=device) if feature_dim else None)
+
+    @staticmethod
+    def create(means, scales=None, rotations=None, colors=None, opacities=None, normals=None, class_ids=None,
+               features=None, kf_birth: int | torch.Tensor = -1) -> "GaussianMap":
+        means = torch.as_tensor(means)
+        n, dt, dev = means.shape[0], means.dtype if means.is_floating_point() else torch.float32, means.device
+        means = means.to(dt)
+        f = lambda x, default: torch.as_tensor(x, dtype=dt, device=dev) if x is not None else default  # noqa: E731
+        rot = f(rotations, torch.tensor([1.0, 0, 0, 0], dtype=dt, device=dev).repeat(n, 1))
+        rot = rot / torch.linalg.norm(rot, dim=-1, keepdim=True).clamp(min=1e-12)
+        kb = torch.as_tensor(kf_birth, dtype=torch.int64, device=dev)
+        m = GaussianMap(
+            means=means,
+            scales=f(scales, torch.full((n, 3), 0.01, dtype=dt, device=dev)),
+            rotations=rot,
+            colors=f(colors, torch.full((n, 3), 0.5, dtype=dt, device=dev)),
+            opacities=f(opacities, torch.full((n,), 0.5, dtype=dt, device=dev)),
+            normals=f(normals, torch.zeros(n, 3, dtype=dt, device=dev)),
+            class_ids=torch.as_tensor(class_ids, dtype=torch.int64, device=dev) if class_ids is not None
+            else torch.full((n,), -1, dtype=torch.int64, device=dev),
+            n_obs=torch.zeros(n, dtype=torch.int64, device=dev),
+            weight=torch.zeros(n, dtype=dt, device=dev),
+            kf_birth=kb.expand(n).clone() if kb.dim() == 0 else kb,
+            features=f(features, None),
+        )
+        m.validate()
+        return m
+
+    # ------------------------------------------------------------------ invariants
+    def _per_gaussian(self):
+        return [(fl.name, getattr(self, fl.name)) for fl in fields(self) if getattr(self, fl.name) is not None]
+
+    def __len__(self) -> int:
+        return int(self.means.shape[0])
+
+    def validate(self) -> None:
+        n = len(self)
+        expect = {"means": 3, "scales": 3, "rotations": 4, "colors": 3, "normals": 3}
+        for name, t in self._per_gaussian():
+            if t.shape[0] != n:
+                raise ValueError(f"GaussianMap.{name} has {t.shape[0]} rows, means has {n}")
+            if name in expect and tuple(t.shape[1:]) != (expect[name],):
+                raise ValueError(f"GaussianMap.{name} must be [N, {expect[name]}], got {tuple(t.shape)}")
+            if name in ("opacities", "class_ids", "n_obs", "weight", "kf_birth") and t.dim() != 1:
+                raise ValueError(f"GaussianMap.{name} must be [N], got {tuple(t.shape)}")
+
+    # ------------------------------------------------------------------ editing (new maps, fields aligned)
+    def select(self, idx) -> "GaussianMap":
+        """Gaussians at ``idx`` (a bool mask [N] or integer indices)."""
+        return GaussianMap(**{name: t[idx] for name, t in self._per_gaussian()},
+                           **({} if self.features is not None else {"features": None}))
+
+    def remove(self, mask) -> "GaussianMap":
+        return self.select(~torch.as_tensor(mask, dtype=torch.bool, device=self.means.device))
+
+    def concat(self, other: "GaussianMap") -> "GaussianMap":
+        if (self.features is None) != (other.features is None):
+            raise ValueError("cannot concatenate maps with and without features")
+        out = {}
+        for fl in fields(self):
+            a, b = getattr(self, fl.name), getattr(other, fl.name)
+            out[fl.name] = None if a is None else torch.cat([a, b.to(a.device, a.dtype)])
+        return GaussianMap(**out)
+
+    def bbox_indices(self, lo, hi) -> torch.Tensor:
+        lo = torch.as_tensor(lo, dtype=self.means.dtype, device=self.means.device)
+        hi = torch.as_tensor(hi, dtype=self.means.dtype, device=self.means.device)
+        return torch.nonzero(((self.means >= lo) & (self.means <= hi)).all(-1)).squeeze(-1)
+
+    def submap_bbox(self, lo, hi) -> tuple["GaussianMap", torch.Tensor]:
+        """The Gaussians whose means lie in the axis-aligned box [lo, hi], and their indices."""
+        idx = self.bbox_indices(lo, hi)
+        return self.select(idx), idx
+
+    def covariances(self) -> torch.Tensor:
+        from slam_core.raster.project import covariance_3d
+
+        return covariance_3d(self.rotations, self.scales)
+
+    def to(self, device=None, dtype=None) -> "GaussianMap":
+        out = {}
+        for name, t in self._per_gaussian():
+            out[name] = t.to(device=device, dtype=dtype if (dtype is not None and t.is_floating_point()) else None)
+        out.setdefault("features", None)
+        return GaussianMap(**out)
+
+    def render(self, camera, T_world_cam, **kw):
+        from slam_core.raster import render
+
+        return render(self.means, self.rotations, self.scales, self.opacities, self.colors, camera, T_world_cam, **kw)
+
+    # ------------------------------------------------------------------ files
+    def save_ply(self, path) -> None:
+        path = Path(path)
+        n = len(self)
+        names = (["x", "y", "z", "nx", "ny", "nz"] + [f"f_dc_{i}" for i in range(3)] + [f"f_rest_{i}" for i in range(45)]
+                 + ["opacity"] + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)])
+        dtype = [(k, "<f4") for k in names] + [("class_id", "<i4")]
+        v = np.zeros(n, dtype)
+        c = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
+        P, N, C = c(self.means), c(self.normals), c(self.colors)
+        for i, k in enumerate("xyz"):
+            v[k] = P[:, i]
+            v["n" + k] = N[:, i]
+        for i in range(3):
+            v[f"f_dc_{i}"] = (C[:, i] - 0.5) / SH_C0
+            v[f"scale_{i}"] = np.log(np.maximum(c(self.scales)[:, i], 1e-12))
+        o = np.clip(c(self.opacities), 1e-7, 1 - 1e-7)
+        v["opacity"] = np.log(o / (1 - o))
+        R = c(self.rotations)
+        for i in range(4):
+            v[f"rot_{i}"] = R[:, i]
+        v["class_id"] = c(self.class_ids).astype(np.int32)
+        write_ply(path, v, comments=["blendslam Gaussian map (INRIA 3DGS layout, SH degree 0 stored as degree 3)"])
+        side = path.with_suffix(".features.npy")
+        if self.features is not None:
+            np.save(side, self.features.detach().cpu().numpy())
+        elif side.exists():
+            side.unlink()
+
+    @staticmethod
+    def load_ply(path, dtype=torch.float32) -> "GaussianMap":
+        path = Path(path)
+        v = read_ply(path)
+        need = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
+                "rot_0", "rot_1", "rot_2", "rot_3"]
+        missing = [k for k in need if k not in (v.dtype.names or ())]
+        if missing:
+            raise FormatError(f"{path}: not a 3DGS Gaussian PLY (missing {', '.join(missing[:4])}...)")
+        col = lambda *ks: np.stack([v[k].astype(np.float64) for k in ks], 1)  # noqa: E731
+        has_n = all(k in v.dtype.names for k in ("nx", "ny", "nz"))
+        feats = None
+        side = path.with_suffix(".features.npy")
+        if side.exists():
+            feats = np.load(side)
+            if feats.shape[0] != len(v):
+                raise FormatError(f"{side}: {feats.shape[0]} feature rows for {len(v)} Gaussians")
+        m = GaussianMap.create(
+            torch.tensor(col("x", "y", "z"), dtype=dtype),
+            scales=torch.tensor(np.exp(col("scale_0", "scale_1", "scale_2")), dtype=dtype),
+            rotations=torch.tensor(col("rot_0", "rot_1", "rot_2", "rot_3"), dtype=dtype),
+            colors=torch.tensor(0.5 + SH_C0 * col("f_dc_0", "f_dc_1", "f_dc_2"), dtype=dtype),
+            opacities=torch.tensor(1 / (1 + np.exp(-v["opacity"].astype(np.float64))), dtype=dtype),
+            normals=torch.tensor(col("nx", "ny", "nz"), dtype=dtype) if has_n else None,
+            class_ids=torch.tensor(v["class_id"].astype(np.int64)) if "class_id" in v.dtype.names else None,
+            features=torch.tensor(feats, dtype=dtype) if feats is not None else None,
+        )
+        return m
+
+    def save_state(self, path) -> None:
+        arrays = {name: t.detach().cpu().numpy() for name, t in self._per_gaussian()}
+        with open(Path(path), "wb") as fh:  # a file handle keeps the name exactly as given
+            np.savez(fh, __format__=np.array(STATE_FORMAT), __version__=np.array(STATE_VERSION), **arrays)
+
+    @staticmethod
+    def load_state(path, device="cpu") -> "GaussianMap":
+        path = Path(path)
+        if not path.is_file():
+            raise FormatError(f"{path}: map state file not found")
+        try:
+            z = np.load(path, allow_pickle=False)
+            fmt = str(z["__format__"]) if "__format__" in z.files else None
+        except Exception as e:  # zipfile / pickle errors of a corrupt file
+            raise FormatError(f"{path}: unreadable map state ({e})") from None
+        if fmt != STATE_FORMAT:
+            raise FormatError(f"{path}: not a blendslam map state file")
+        kw = {fl.name: torch.from_numpy(z[fl.name]).to(device) if fl.name in z.files else None for fl in fields(GaussianMap)}
+        missing = [k for k, t in kw.items() if t is None and k != "features"]
+        if missing:
+            raise FormatError(f"{path}: map state lacks {', '.join(missing)}")
+        m = GaussianMap(**kw)
+        m.validate()
+        return m

@@ -1,0 +1,131 @@
+"""The rasterizer: compiled CPU path against the pure-torch reference, gradients, bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from slam_core.camera import PinholeCamera
+from slam_core.raster import RasterError, render
+
+CAM = PinholeCamera(70, 45, 50.0, 50.0, 33.5, 21.5)
+
+
+def scene(n=400, seed=3, dtype=torch.float32):
+    g = torch.Generator().manual_seed(seed)
+    means = torch.randn(n, 3, generator=g) * 0.5 + torch.tensor([0.0, 0.0, 2.5])
+    quats = torch.randn(n, 4, generator=g)
+    scales = torch.rand(n, 3, generator=g) * 0.12 + 0.03
+    opac = torch.rand(n, generator=g) * 0.7 + 0.2
+    col = torch.rand(n, 3, generator=g)
+    return [t.to(dtype) for t in (means, quats, scales, opac, col)]
+
+
+def T_at(x=0.0):
+    T = torch.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def test_fast_path_equals_reference():
+    params = scene()
+    bg = torch.tensor([0.1, 0.2, 0.3])
+    a = render(*params, CAM, T_at(0.05), topk=6, backend="cpu", background=bg)
+    b = render(*[p.double() for p in params], CAM, T_at(0.05), topk=6, backend="reference", background=bg)
+    for k in ("color", "depth", "alpha", "topk_weights"):
+        torch.testing.assert_close(getattr(a, k).double(), getattr(b, k), atol=5e-6, rtol=1e-5)
+    distinct = b.topk_weights > 1e-3
+    assert (a.topk_ids == b.topk_ids)[distinct].float().mean() > 0.999
+    assert a.alpha.mean() > 0.3 and (a.topk_ids[..., 0] >= 0).float().mean() > 0.3
+    # weights sorted descending, and ids are real Gaussians
+    assert bool((a.topk_weights[..., :-1] >= a.topk_weights[..., 1:]).all())
+    assert int(a.topk_ids.max()) < len(params[0])
+    # background shows where nothing is: colour = (1 - alpha) * bg there
+    empty = a.alpha < 1e-6
+    torch.testing.assert_close(a.color[empty], bg.expand(int(empty.sum()), 3))
+
+
+def test_gradients_of_fast_path_match_reference_autograd():
+    res = {}
+    for be, dt in (("cpu", torch.float32), ("reference", torch.float64)):
+        ps = [p.clone().requires_grad_() for p in scene(dtype=dt)]
+        tau = torch.zeros(6, dtype=dt, requires_grad=True)
+        ex = torch.zeros(2, dtype=dt, requires_grad=True)
+        out = render(*ps, CAM, T_at(), pose_delta=tau, exposure=ex, backend=be)
+        w = torch.linspace(0, 1, out.color.numel(), dtype=dt).reshape(out.color.shape)
+        ((out.color * w).sum() + 0.3 * out.depth.sum() + 0.7 * out.alpha.sum()).backward()
+        res[be] = [p.grad.double() for p in ps] + [tau.grad.double(), ex.grad.double()]
+    for name, a, b in zip(("means", "quats", "scales", "opacities", "colors", "pose", "exposure"), *res.values()):
+        err = float((a - b).abs().max() / b.abs().max())
+        assert err < 1e-4, (name, err)
+
+
+def test_reference_gradients_by_finite_differences():
+    ps = [p.clone().requires_grad_() for p in scene(n=30, seed=5, dtype=torch.float64)]
+    tau = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    cam = PinholeCamera(24, 18, 20.0, 20.0, 11.5, 8.5)
+
+    def loss():
+        out = render(*ps, cam, T_at(), pose_delta=tau, backend="reference")
+        w = torch.linspace(0, 1, out.color.numel(), dtype=torch.float64).reshape(out.color.shape)
+        return (out.color * w).sum() + 0.3 * out.depth.sum() + 0.5 * out.alpha.sum()
+
+    loss().backward()
+    rng = np.random.default_rng(0)
+    eps = 1e-6
+    for t in ps + [tau]:
+        for _ in range(3):
+            idx = tuple(int(rng.integers(s)) for s in t.shape)
+            with torch.no_grad():
+                t[idx] += eps
+                lp = loss().item()
+                t[idx] -= 2 * eps
+                lm = loss().item()
+                t[idx] += eps
+            fd = (lp - lm) / (2 * eps)
+            assert abs(fd - t.grad[idx].item()) < 1e-5 + 1e-4 * abs(fd), (idx, fd, t.grad[idx].item())
+
+
+def test_depth_of_a_single_opaque_splat():
+    means = torch.tensor([[0.0, 0.0, 2.0]])
+    out = render(means, torch.tensor([[1.0, 0, 0, 0]]), torch.full((1, 3), 0.2), torch.tensor([0.99]),
+                 torch.tensor([[1.0, 0.5, 0.25]]), CAM, torch.eye(4), topk=2)
+    v, u = 21, 33  # principal point pixel (cx = 33.5 -> the Gaussian sits between two pixel centres)
+    assert out.alpha[v, u] > 0.95
+    assert abs(float(out.mean_depth()[v, u]) - 2.0) < 1e-5
+    assert int(out.topk_ids[v, u, 0]) == 0 and int(out.topk_ids[v, u, 1]) == -1
+
+
+def test_bad_input():
+    m, q, s, o, c = scene(n=10)
+    empty = render(m[:0], q[:0], s[:0], o[:0], c[:0], CAM, torch.eye(4), topk=3,
+                   background=torch.tensor([0.5, 0.5, 0.5]))
+    assert float(empty.alpha.abs().max()) == 0 and bool((empty.topk_ids == -1).all())
+    torch.testing.assert_close(empty.color, torch.full((45, 70, 3), 0.5))
+    behind = render(m * torch.tensor([1.0, 1.0, -1.0]), q, s, o, c, CAM, torch.eye(4))
+    assert float(behind.alpha.max()) == 0 and int(behind.radii.max()) == 0
+    away = torch.eye(4)
+    away[:3, :3] = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))  # camera turned around: sees nothing
+    assert float(render(m, q, s, o, c, CAM, away).alpha.max()) == 0
+    flat = render(m, q, torch.zeros_like(s), o, c, CAM, torch.eye(4))  # degenerate covariances
+    assert bool(torch.isfinite(flat.color).all()) and float(flat.alpha.max()) > 0
+    bad = m.clone()
+    bad[3, 1] = float("nan")
+    with pytest.raises(RasterError, match="NaN"):
+        render(bad, q, s, o, c, CAM, torch.eye(4))
+    with pytest.raises(RasterError, match="quaternion"):
+        render(m, torch.zeros_like(q), s, o, c, CAM, torch.eye(4))
+    with pytest.raises(RasterError, match="shape"):
+        render(m, q[:5], s, o, c, CAM, torch.eye(4))
+    with pytest.raises(RasterError, match="T_world_cam"):
+        render(m, q, s, o, c, CAM, torch.full((4, 4), float("nan")))
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_gsplat_backend_matches_cpu():
+    pytest.importorskip("gsplat")
+    params = scene()
+    a = render(*params, CAM, T_at(0.05), topk=4, backend="cpu")
+    b = render(*[p.cuda() for p in params], CAM, T_at(0.05).cuda(), topk=4, backend="gsplat")
+    for k in ("color", "alpha"):
+        torch.testing.assert_close(getattr(b, k).cpu(), getattr(a, k), atol=2e-2, rtol=0)
