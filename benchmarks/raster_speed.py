@@ -55,6 +55,23 @@ def room_gaussians(n: int, seed: int = 0):
     return means, quats, scales, opac, colors
 
 
+def make_fns(params, cam, T, target):
+    """Forward and forward+backward closures bound to this scene's tensors."""
+    tau = torch.zeros(6, requires_grad=True)
+    ex = torch.zeros(2, requires_grad=True)
+
+    def fwd(backend):
+        with torch.no_grad():
+            return render(*params, cam, T, topk=8, backend=backend)
+
+    def fwd_bwd(backend):
+        out = render(*params, cam, T, pose_delta=tau, exposure=ex, backend=backend)
+        loss = (out.color - target).abs().mean() + 0.1 * out.depth.mean()
+        loss.backward()
+
+    return fwd, fwd_bwd
+
+
 def timed(fn, repeats):
     fn()  # warm-up (and, for the compiled path, the extension load)
     ts = []
@@ -80,18 +97,7 @@ def main():
     target = torch.rand(240, 320, 3, generator=torch.Generator().manual_seed(1))
     rows = []
     for n in [int(s) for s in a.sizes.split(",")]:
-        params = [t.clone().requires_grad_() for t in room_gaussians(n)]
-        tau = torch.zeros(6, requires_grad=True)
-        ex = torch.zeros(2, requires_grad=True)
-
-        def fwd(backend):
-            with torch.no_grad():
-                return render(*params, cam, T, topk=8, backend=backend)
-
-        def fwd_bwd(backend):
-            out = render(*params, cam, T, pose_delta=tau, exposure=ex, backend=backend)
-            loss = (out.color - target).abs().mean() + 0.1 * out.depth.mean()
-            loss.backward()
+        fwd, fwd_bwd = make_fns([t.clone().requires_grad_() for t in room_gaussians(n)], cam, T, target)
 
         out = fwd("cpu")
         visible = int((out.radii > 0).sum())
