@@ -23,9 +23,11 @@ class _RasterizeCPU(torch.autograd.Function):
     def forward(ctx, means2d, conics, opacities, feats, depths, radii, bg, width, height, topk):
         ext = load()
         m, cn, op, f, bgc = (t.detach().float().contiguous() for t in (means2d, conics, opacities, feats, bg))
-        ranges, ids = ext.bin_and_sort(m, depths.detach().float().contiguous(), radii.contiguous(), width, height)
-        out, alpha, finalT, ncon, tk_ids, tk_w = ext.rasterize_forward(m, cn, op, f, bgc, ranges, ids, width, height, topk)
-        ctx.save_for_backward(m, cn, op, f, bgc, ranges, ids, finalT, ncon)
+        radii = radii.contiguous()
+        ranges, ids = ext.bin_and_sort(m, depths.detach().float().contiguous(), radii, width, height)
+        out, alpha, finalT, ncon, tk_ids, tk_w = ext.rasterize_forward(m, cn, op, f, radii, bgc, ranges, ids, width,
+                                                                       height, topk)
+        ctx.save_for_backward(m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon)
         ctx.size = (width, height)
         ctx.mark_non_differentiable(tk_ids, tk_w)
         return out, alpha, tk_ids, tk_w
@@ -33,11 +35,11 @@ class _RasterizeCPU(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_out, g_alpha, _g_ids, _g_w):
         ext = load()
-        m, cn, op, f, bgc, ranges, ids, finalT, ncon = ctx.saved_tensors
+        m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon = ctx.saved_tensors
         width, height = ctx.size
         g_out = torch.zeros_like(f.new_empty(height, width, f.shape[1])) if g_out is None else g_out.float().contiguous()
         g_alpha = torch.zeros(height, width) if g_alpha is None else g_alpha.float().contiguous()
-        gm, gc, go, gf = ext.rasterize_backward(m, cn, op, f, bgc, ranges, ids, finalT, ncon, g_out, g_alpha,
+        gm, gc, go, gf = ext.rasterize_backward(m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon, g_out, g_alpha,
                                                 width, height)
         return gm, gc, go, gf, None, None, None, None, None, None
 
@@ -75,7 +77,8 @@ def rasterize_reference(means2d, conics, opacities, feats, depths, radii, bg, wi
         a, b, c = conics[sel, 0][None], conics[sel, 1][None], conics[sel, 2][None]
         power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy
         alpha = torch.clamp(opacities[sel][None] * torch.exp(power), max=ALPHA_MAX)
-        # the fast path only looks at Gaussians whose tile box holds the pixel: the same box here
+        # the fast path only looks at Gaussians whose tile box holds the pixel, and only at pixels in
+        # their 3-sigma box: the same tests here
         rad = radii[sel].to(dt)[None]
         mx, myy = means2d[sel, 0].detach()[None], means2d[sel, 1].detach()[None]
         tx0 = torch.clamp(torch.floor((mx - rad) / TILE), min=0) * TILE
@@ -84,6 +87,7 @@ def rasterize_reference(means2d, conics, opacities, feats, depths, radii, bg, wi
         ty1 = (torch.floor((myy + rad) / TILE) + 1) * TILE
         px, py = xs.reshape(P, 1), ys.reshape(P, 1)
         in_tile = (px >= tx0) & (px < tx1) & (py >= ty0) & (py < ty1)
+        in_tile &= ((px - mx).abs() <= rad) & ((py - myy).abs() <= rad)  # the 3-sigma pixel box
         use = in_tile & (power <= 0) & (alpha >= ALPHA_MIN)
         alpha = torch.where(use, alpha, torch.zeros_like(alpha))
         T_incl = torch.cumprod(1 - alpha, dim=1)

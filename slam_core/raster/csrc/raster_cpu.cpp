@@ -54,6 +54,16 @@ std::vector<float> power_floor(const float* op, int64_t N) {
   return p;
 }
 
+// Pixels of the tile inside the Gaussian's 3-sigma box |u - mx| <= r, |v - my| <= r, as local
+// [x0, x1) x [y0, y1). Beyond that box a Gaussian is not evaluated (the reference does the same).
+inline void pixel_box(float mx, float my, int r, int bx, int by, int tw, int th, int& x0, int& x1, int& y0,
+                      int& y1) {
+  x0 = std::max(0, (int)std::ceil(mx - r) - bx);
+  x1 = std::min(tw, (int)std::floor(mx + r) - bx + 1);
+  y0 = std::max(0, (int)std::ceil(my - r) - by);
+  y1 = std::min(th, (int)std::floor(my + r) - by + 1);
+}
+
 }  // namespace
 
 // Bin Gaussians into tiles and sort every tile's list by depth (ties by index, so results are
@@ -106,7 +116,8 @@ std::vector<torch::Tensor> bin_and_sort(torch::Tensor means2d, torch::Tensor dep
 // (out [H, W, C], alpha [H, W], final_T [H, W], n_contrib [H, W] int32, topk_ids [H, W, K] int32,
 //  topk_w [H, W, K]).
 std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
-                                             torch::Tensor feats, torch::Tensor bg, torch::Tensor tile_ranges,
+                                             torch::Tensor feats, torch::Tensor radii, torch::Tensor bg,
+                                             torch::Tensor tile_ranges,
                                              torch::Tensor sorted_ids, int64_t width, int64_t height, int64_t topk) {
   check_cpu_f32(means2d, "means2d");
   check_cpu_f32(conics, "conics");
@@ -126,6 +137,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
   auto tk_w = torch::empty({height, width, std::max(K, 1)}, torch::dtype(torch::kFloat32));
   const float *m = means2d.data_ptr<float>(), *cn = conics.data_ptr<float>(), *op = opacities.data_ptr<float>();
   const float *f = feats.data_ptr<float>(), *bgp = bg.data_ptr<float>();
+  const int32_t* rad = radii.data_ptr<int32_t>();
   const int32_t *rg = tile_ranges.data_ptr<int32_t>(), *ids = sorted_ids.data_ptr<int32_t>();
   float *o = out.data_ptr<float>(), *a_img = alpha_img.data_ptr<float>(), *fT = finalT.data_ptr<float>();
   int32_t *nc = ncon.data_ptr<int32_t>(), *tki = tk_ids.data_ptr<int32_t>();
@@ -158,9 +170,11 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
         const float mx = m[2 * g], my = m[2 * g + 1];
         const float ca = cn[3 * g], cb = cn[3 * g + 1], cc = cn[3 * g + 2], og = op[g], pm = pmin[g];
         const float* fg = f + (int64_t)g * C;
-        for (int ly = 0; ly < th; ++ly) {
+        int lx0, lx1, ly0, ly1;
+        pixel_box(mx, my, rad[g], bx, by, tw, th, lx0, lx1, ly0, ly1);
+        for (int ly = ly0; ly < ly1; ++ly) {
           const float dy = (float)(by + ly) - my;
-          for (int lx = 0; lx < tw; ++lx) {
+          for (int lx = lx0; lx < lx1; ++lx) {
             const int k = ly * tw + lx;
             if (done[k]) continue;
             const float dx = (float)(bx + lx) - mx;
@@ -214,7 +228,8 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
 // Backward. grad_out [H, W, C], grad_alpha [H, W]. Returns grads of
 // (means2d [N, 2], conics [N, 3], opacities [N], feats [N, C]).
 std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
-                                              torch::Tensor feats, torch::Tensor bg, torch::Tensor tile_ranges,
+                                              torch::Tensor feats, torch::Tensor radii, torch::Tensor bg,
+                                              torch::Tensor tile_ranges,
                                               torch::Tensor sorted_ids, torch::Tensor finalT, torch::Tensor ncon,
                                               torch::Tensor grad_out, torch::Tensor grad_alpha, int64_t width,
                                               int64_t height) {
@@ -228,6 +243,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
   std::vector<float> local((size_t)nt * N * P, 0.0f);
   const float *m = means2d.data_ptr<float>(), *cn = conics.data_ptr<float>(), *op = opacities.data_ptr<float>();
   const float *f = feats.data_ptr<float>(), *bgp = bg.data_ptr<float>();
+  const int32_t* rad = radii.data_ptr<int32_t>();
   const int32_t *rg = tile_ranges.data_ptr<int32_t>(), *ids = sorted_ids.data_ptr<int32_t>();
   const float *fT = finalT.data_ptr<float>(), *go = grad_out.data_ptr<float>(), *ga = grad_alpha.data_ptr<float>();
   const int32_t* nc = ncon.data_ptr<int32_t>();
@@ -262,9 +278,11 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
         const float* fg = f + (int64_t)g * C;
         std::fill(gl.begin(), gl.end(), 0.0f);
         bool touched = false;
-        for (int ly = 0; ly < th; ++ly) {
+        int lx0, lx1, ly0, ly1;
+        pixel_box(mx, my, rad[g], bx, by, tw, th, lx0, lx1, ly0, ly1);
+        for (int ly = ly0; ly < ly1; ++ly) {
           const float dy = (float)(by + ly) - my;
-          for (int lx = 0; lx < tw; ++lx) {
+          for (int lx = lx0; lx < lx1; ++lx) {
             const int k = ly * tw + lx;
             if (j >= ncl[k]) continue;
             const float dx = (float)(bx + lx) - mx;
