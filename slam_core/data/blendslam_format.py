@@ -136,9 +136,30 @@ class BlendslamSequence(Sequence):
             raise DatasetError(str(e)) from None
 
 
-def open_sequence(root, require_complete: bool = True) -> Sequence:
-    """Open a sequence folder; today only the blendslam format (more readers come with the data issue)."""
+def open_sequence(root, require_complete: bool = True, resize=None, kind: str = "auto") -> Sequence:
+    """Open a sequence folder of any supported kind (detected from its files unless ``kind`` says)."""
+    from slam_core.data import readers as R
+
     root = Path(root)
-    if (root / "meta.json").is_file():
+    if not root.is_dir():
+        raise DatasetError(f"{root}: sequence folder not found")
+    if kind == "auto":
+        if (root / "meta.json").is_file():
+            kind = "blendslam"
+        elif (root / "rgb.txt").is_file():
+            kind = "tum"
+        elif any(root.glob("frame-*.color.png")) or any(root.glob("rgbd-frames/frame-*.color.png")):
+            kind = "7scenes"
+        elif (root / "calib.txt").is_file():
+            kind = "kitti"
+        else:
+            kind = "folder"
+    if kind == "blendslam":
+        if resize:
+            raise DatasetError("resizing a generated sequence is not supported; generate it at the size you need")
         return BlendslamSequence(root, require_complete=require_complete)
-    raise DatasetError(f"{root}: not a recognised sequence folder (no meta.json)")
+    readers = {"tum": R.TUMSequence, "7scenes": R.SevenScenesSequence, "kitti": R.KITTISequence,
+               "folder": R.ImageFolderSequence}
+    if kind not in readers:
+        raise DatasetError(f"unknown dataset kind {kind!r} (blendslam, tum, 7scenes, kitti, folder)")
+    return readers[kind](root, resize=resize)
