@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import numpy as np
+
 from slam_core.errors import BlendslamError
 
 
@@ -29,7 +31,33 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("data", help="sequence folder")
     c.add_argument("--out", required=True, help="PNG path")
     c.add_argument("--frames", type=int, default=4, help="how many frames (spread over the sequence)")
+    e = sub.add_parser("eval-traj", help="ATE / RPE of an estimated trajectory against ground truth (like evo_ape)")
+    e.add_argument("gt", help="ground-truth trajectory (TUM or KITTI)")
+    e.add_argument("est", help="estimated trajectory (TUM or KITTI)")
+    e.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
+    e.add_argument("--format", default="auto", choices=["auto", "tum", "kitti"])
+    e.add_argument("--max-dt", type=float, default=0.01, help="timestamp association tolerance (s)")
+    e.add_argument("--delta", type=int, default=1, help="RPE frame distance")
+    e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
+
+
+def _eval_traj(a) -> int:
+    import json
+
+    from slam_core.metrics.trajectory import evaluate_trajectory, read_trajectory
+
+    tg, Tg = read_trajectory(a.gt, a.format)
+    te, Te = read_trajectory(a.est, a.format)
+    kitti = a.format == "kitti" or (a.format == "auto" and len(tg) == len(te) and np.array_equal(tg, np.arange(len(tg))))
+    m = evaluate_trajectory(tg, Tg, te, Te, align=a.align, max_dt=a.max_dt, delta=a.delta, associate=not kitti)
+    print(f"ATE ({a.align} aligned, {m.n_pairs} poses): rmse {m.ate_rmse_m:.6f} m  mean {m.ate_mean_m:.6f}  "
+          f"median {m.ate_median_m:.6f}  max {m.ate_max_m:.6f}")
+    print(f"RPE (delta {a.delta}): trans rmse {m.rpe_trans_m:.6f} m  rot rmse {m.rpe_rot_deg:.4f} deg")
+    print(f"scale {m.scale:.6f}  (error {m.scale_error:.4%})")
+    if a.json:
+        print(json.dumps(m.summary()))
+    return 0
 
 
 def main(argv=None) -> int:
@@ -44,6 +72,8 @@ def main(argv=None) -> int:
             from blendslam.demo import run_demo
 
             return run_demo(a.out, frames=a.frames, resolution=a.resolution, seed=a.seed)
+        if a.command == "eval-traj":
+            return _eval_traj(a)
         if a.command == "contact-sheet":
             from slam_core.data import open_sequence
             from slam_core.viz.contact_sheet import write_contact_sheet
