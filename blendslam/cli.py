@@ -39,7 +39,25 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--max-dt", type=float, default=0.01, help="timestamp association tolerance (s)")
     e.add_argument("--delta", type=int, default=1, help="RPE frame distance")
     e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    x = sub.add_parser("export-prior", help="run a geometry prior over a sequence, write the precomputed format")
+    x.add_argument("--data", required=True, help="sequence folder")
+    x.add_argument("--prior", default="simulated:mapanything",
+                   help="simulated:PROFILE | sensor | mapanything[:CKPT] | mast3r[:CKPT] | dust3r[:CKPT]")
+    x.add_argument("--out", required=True, help="output folder")
+    x.add_argument("--seed", type=int, default=0)
+    x.add_argument("--quiet", action="store_true")
     return p
+
+
+def _export_prior(a) -> int:
+    from slam_core.data import open_sequence
+    from slam_core.priors import make_prior
+    from slam_core.priors.export import export_prior
+
+    seq = open_sequence(a.data)
+    frames = export_prior(seq, make_prior(a.prior, seed=a.seed), a.out, progress=not a.quiet)
+    print(f"wrote the {a.prior} prior of {len(frames)} frames to {a.out}")
+    return 0
 
 
 def _eval_traj(a) -> int:
@@ -72,6 +90,8 @@ def main(argv=None) -> int:
             from blendslam.demo import run_demo
 
             return run_demo(a.out, frames=a.frames, resolution=a.resolution, seed=a.seed)
+        if a.command == "export-prior":
+            return _export_prior(a)
         if a.command == "eval-traj":
             return _eval_traj(a)
         if a.command == "contact-sheet":

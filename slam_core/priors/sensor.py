@@ -1,0 +1,29 @@
+"""``sensor``: the dataset's own depth (TUM, 7-Scenes, generated sequences) as the prior, for RGB-D runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from slam_core.priors.base import GeometryPrior, PriorBatch, PriorError, PriorFrame
+
+
+class SensorPrior(GeometryPrior):
+    name = "sensor"
+
+    def __init__(self, max_depth: float = 0.0):
+        self.max_depth = max_depth
+
+    def describe(self) -> dict:
+        return {"prior": "sensor", "max_depth": self.max_depth}
+
+    def predict(self, frames, pairs=()) -> PriorBatch:
+        out = []
+        for f in frames:
+            if f.depth is None:
+                raise PriorError(f"frame {f.index} has no sensor depth (use a geometry prior for monocular data)")
+            d = np.where(np.isfinite(f.depth), f.depth, 0).astype(np.float32)
+            if self.max_depth > 0:
+                d = np.where(d <= self.max_depth, d, 0).astype(np.float32)
+            out.append(PriorFrame(f.index, f.camera.backproject_depth(d).astype(np.float32), d,
+                                  (d > 0).astype(np.float32)))
+        return PriorBatch(out).check()

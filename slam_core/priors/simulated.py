@@ -1,0 +1,191 @@
+"""``simulated``: a geometry prior made from ground truth with a seeded noise model.
+
+It reproduces the failure modes the MonoEM-GS and S3PO-GS papers attribute to feed-forward
+foundation models (parameters per profile in docs/priors.md):
+
+1. a per-batch metric scale error ``s_b = exp(N(0, scale_sigma)) * exp(drift_b)``, where ``drift_b``
+   is a random walk over batches (``scale_drift`` per batch) - the whole batch shares it;
+2. a smooth low-frequency multiplicative warp per frame and batch (a few random 2D cosines of
+   amplitude ``warp``), so two predictions of the same frame in consecutive batches disagree;
+3. depth-dependent Gaussian noise ``sigma = noise * z`` (and ``noise_z2 * z^2``);
+4. flying pixels: at depth discontinuities (relative jump > 5%) a fraction ``flying`` of pixels
+   gets a depth between the two sides;
+5. confidence that falls with the (known) error: ``conf = exp(-|err| / (conf_scale * z))``, with
+   a little noise, so thresholding it removes most of the bad pixels;
+6. noisy prior poses relative to the anchor (``pose_rot_deg``, ``pose_trans`` of noise, and the
+   batch scale applied to the translations);
+7. matches between requested pairs: a grid of pixels in frame a (every ``match_step`` pixels)
+   moved into frame b with the true geometry, with pixel noise ``match_px`` and a fraction
+   ``outliers`` replaced by random pixels (their confidence drawn lower, overlapping the inliers').
+
+Pixels without ground-truth depth (sky) get a large depth (2x the frame's farthest valid depth)
+and confidence 0.05, as a real model would still predict something there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from slam_core.priors.base import GeometryPrior, Matches, PriorBatch, PriorError, PriorFrame
+
+
+@dataclass(frozen=True)
+class NoiseProfile:
+    scale_sigma: float = 0.0
+    scale_drift: float = 0.0
+    warp: float = 0.0
+    noise: float = 0.0
+    noise_z2: float = 0.0
+    flying: float = 0.0
+    conf_scale: float = 0.02
+    pose_rot_deg: float = 0.0
+    pose_trans: float = 0.0
+    match_step: int = 8
+    match_px: float = 0.0
+    outliers: float = 0.0
+
+
+PROFILES = {
+    "clean": NoiseProfile(),
+    "mapanything": NoiseProfile(scale_sigma=0.03, scale_drift=0.005, warp=0.01, noise=0.005, flying=0.5,
+                                pose_rot_deg=1.0, pose_trans=0.02, match_px=0.7, outliers=0.1),
+    "mast3r": NoiseProfile(scale_sigma=0.10, scale_drift=0.01, warp=0.02, noise=0.01, noise_z2=0.0005, flying=0.5,
+                           pose_rot_deg=2.0, pose_trans=0.05, match_px=1.0, outliers=0.15),
+    "harsh": NoiseProfile(scale_sigma=0.25, scale_drift=0.03, warp=0.05, noise=0.03, noise_z2=0.001, flying=0.8,
+                          conf_scale=0.05, pose_rot_deg=5.0, pose_trans=0.15, match_px=2.0, outliers=0.4),
+}
+
+
+def _smooth_field(rng, h, w, n=4):
+    """Zero-mean field in about [-1, 1] from ``n`` random low-frequency cosines (0.3-1.5 periods)."""
+    y, x = np.mgrid[0:h, 0:w]
+    f = np.zeros((h, w))
+    for _ in range(n):
+        kx, ky = rng.uniform(0.3, 1.5) / w, rng.uniform(0.3, 1.5) / h
+        f += np.cos(2 * np.pi * (kx * x * rng.choice([-1, 1]) + ky * y) + rng.uniform(0, 2 * np.pi))
+    return f / n
+
+
+def _small_pose(rng, rot_deg, trans):
+    from slam_core.geometry.rotations import matrix_from_quat_wxyz
+
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    ang = np.radians(rng.normal(0, rot_deg)) if rot_deg else 0.0
+    T = np.eye(4)
+    T[:3, :3] = matrix_from_quat_wxyz(np.r_[np.cos(ang / 2), np.sin(ang / 2) * axis])
+    T[:3, 3] = rng.normal(0, trans, 3) if trans else 0.0
+    return T
+
+
+class SimulatedPrior(GeometryPrior):
+    name = "simulated"
+    provides_poses = True
+    provides_matches = True
+
+    def __init__(self, profile: str = "mapanything", seed: int = 0):
+        if profile not in PROFILES:
+            raise PriorError(f"unknown simulated-prior profile {profile!r} ({', '.join(PROFILES)})")
+        self.profile_name, self.p, self.seed = profile, PROFILES[profile], seed
+        self._drift = 0.0
+        self._batch = 0
+
+    def describe(self) -> dict:
+        return {"prior": "simulated", "profile": self.profile_name, "seed": self.seed, **asdict(self.p)}
+
+    def _rng(self, *keys):
+        return np.random.default_rng(np.random.SeedSequence([self.seed, *keys]))
+
+    def predict(self, frames, pairs=()) -> PriorBatch:
+        if not frames:
+            raise PriorError("the prior needs at least one frame")
+        for f in frames:
+            if f.depth is None or f.T_world_cam is None:
+                raise PriorError(f"the simulated prior needs ground-truth depth and poses (frame {f.index} has none)")
+        p = self.p
+        b = self._batch
+        self._batch += 1
+        rb = self._rng(b, 0)
+        self._drift += rb.normal(0, p.scale_drift) if p.scale_drift else 0.0
+        s = float(np.exp(rb.normal(0, p.scale_sigma) if p.scale_sigma else 0.0) * np.exp(self._drift))
+        T_anchor_world = np.linalg.inv(frames[0].T_world_cam)
+        out = []
+        for k, f in enumerate(frames):
+            r = self._rng(b, 1, f.index)
+            z_true = f.depth.astype(np.float64)
+            valid = z_true > 0
+            zmax = float(z_true[valid].max()) if valid.any() else 10.0
+            z = np.where(valid, z_true, 2.0 * zmax)
+            h, w = z.shape
+            if p.flying:
+                z = self._flying(r, z, p.flying)
+            if p.warp:
+                z = z * (1.0 + p.warp * _smooth_field(r, h, w))
+            if p.noise or p.noise_z2:
+                z = z + r.normal(size=z.shape) * (p.noise * z + p.noise_z2 * z * z)
+            z = np.maximum(z, 1e-3)
+            err = np.abs(z - np.where(valid, z_true, z))
+            conf = np.exp(-err / (p.conf_scale * np.maximum(z, 1e-3)))
+            conf = np.clip(conf * (1 + 0.1 * r.normal(size=conf.shape)), 0.0, 1.0)
+            conf = np.where(valid, np.maximum(conf, 1e-3), 0.05)
+            depth = (s * z).astype(np.float32)
+            pts = f.camera.backproject_depth(depth).astype(np.float32)
+            T = T_anchor_world @ f.T_world_cam
+            if k > 0 and (p.pose_rot_deg or p.pose_trans):
+                T = T @ _small_pose(r, p.pose_rot_deg, p.pose_trans)
+            T = T.copy()
+            T[:3, 3] *= s
+            out.append(PriorFrame(f.index, pts, depth, conf.astype(np.float32), T))
+        matches = {(a, c): self._matches(self._rng(b, 2, frames[a].index, frames[c].index), frames[a], frames[c])
+                   for a, c in pairs}
+        return PriorBatch(out, matches).check()
+
+    @staticmethod
+    def _flying(r, z, frac):
+        """Mix depths across discontinuities for a fraction of the edge pixels."""
+        gx = np.zeros_like(z, bool)
+        gy = np.zeros_like(z, bool)
+        rel_x = np.abs(np.diff(z, axis=1)) / np.minimum(z[:, 1:], z[:, :-1])
+        rel_y = np.abs(np.diff(z, axis=0)) / np.minimum(z[1:], z[:-1])
+        gx[:, 1:] = rel_x > 0.05
+        gy[1:] = rel_y > 0.05
+        edge = (gx | gy) & (r.random(z.shape) < frac)
+        if not edge.any():
+            return z
+        left = np.roll(z, 1, axis=1)
+        up = np.roll(z, 1, axis=0)
+        other = np.where(gx, left, up)
+        t = r.uniform(0.2, 0.8, z.shape)
+        return np.where(edge, t * z + (1 - t) * other, z)
+
+    def _matches(self, r, fa, fb) -> Matches:
+        p = self.p
+        cam = fa.camera
+        step = max(1, p.match_step)
+        v, u = np.mgrid[step // 2:cam.height:step, step // 2:cam.width:step]
+        u, v = u.ravel().astype(float), v.ravel().astype(float)
+        z = fa.depth[v.astype(int), u.astype(int)].astype(np.float64)
+        ok = z > 0
+        P = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], 1)
+        T = np.linalg.inv(fb.T_world_cam) @ fa.T_world_cam
+        Q = P @ T[:3, :3].T + T[:3, 3]
+        uv, zq = fb.camera.project(Q)
+        inb = ok & (zq > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= fb.camera.width - 1) & (uv[:, 1] >= 0) & (
+            uv[:, 1] <= fb.camera.height - 1)
+        # visibility: the point must not be hidden behind b's own surface
+        ub, vb = np.round(uv[inb, 0]).astype(int), np.round(uv[inb, 1]).astype(int)
+        zb = fb.depth[vb, ub]
+        vis = np.zeros(len(u), bool)
+        vis[np.nonzero(inb)[0]] = (zb > 0) & (np.abs(zb - zq[inb]) < 0.05 * zq[inb] + 0.02)
+        ua, ubb = np.stack([u, v], 1)[vis], uv[vis]
+        m = len(ua)
+        if m == 0:
+            return Matches(np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32), np.zeros(0, np.float32))
+        ubb = ubb + r.normal(0, p.match_px, ubb.shape) if p.match_px else ubb
+        conf = np.clip(r.uniform(0.5, 1.0, m), 0, 1)
+        out = r.random(m) < p.outliers
+        ubb[out] = np.stack([r.uniform(0, fb.camera.width - 1, out.sum()), r.uniform(0, fb.camera.height - 1, out.sum())], 1)
+        conf[out] = r.uniform(0.1, 0.7, out.sum())
+        return Matches(ua.astype(np.float32), ubb.astype(np.float32), conf.astype(np.float32))

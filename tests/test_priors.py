@@ -1,0 +1,237 @@
+"""Geometry priors: the simulated noise model, sensor, precomputed round trip, model adapters."""
+
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+import torch
+
+from slam_core.camera import PinholeCamera
+from slam_core.data import BlendslamSequence
+from slam_core.data.sequence import Frame
+from slam_core.priors import PriorError, make_prior
+from slam_core.priors.adapters import dust3r_geometry, mapanything_geometry
+from slam_core.priors.precomputed import PrecomputedPrior
+from tests.conftest import run_cli
+
+
+def test_clean_profile_is_ground_truth(indoor_seq):
+    seq = BlendslamSequence(indoor_seq)
+    frames = [seq[0], seq[3], seq[7]]
+    b = make_prior("simulated:clean").predict(frames, pairs=[(1, 2)])
+    for f, p in zip(frames, b.frames):
+        np.testing.assert_allclose(p.depth, f.depth, rtol=1e-6)
+        np.testing.assert_allclose(p.T_anchor_cam, np.linalg.inv(frames[0].T_world_cam) @ f.T_world_cam, atol=1e-9)
+    m = b.matches[(1, 2)]
+    assert len(m.uv_a) > 50
+    # clean matches are exact reprojections: check a few against the geometry
+    fa, fb = frames[1], frames[2]
+    z = fa.depth[m.uv_a[:, 1].astype(int), m.uv_a[:, 0].astype(int)]
+    P = fa.camera.backproject_depth(fa.depth)[m.uv_a[:, 1].astype(int), m.uv_a[:, 0].astype(int)]
+    T = np.linalg.inv(fb.T_world_cam) @ fa.T_world_cam
+    uv, _ = fb.camera.project(P @ T[:3, :3].T + T[:3, 3])
+    assert np.median(np.linalg.norm(uv - m.uv_b, axis=1)) < 1e-3 and (z > 0).all()
+
+
+def test_mapanything_profile_failure_modes(indoor_seq):
+    seq = BlendslamSequence(indoor_seq)
+    frames = [seq[0], seq[4], seq[7]]
+    prior = make_prior("simulated:mapanything", seed=3)
+    b1 = prior.predict(frames, pairs=[(1, 2)])
+    b2 = prior.predict(frames)
+    gt = frames[2].depth
+    valid = gt > 0
+    s1 = np.median(b1.frames[2].depth[valid] / gt[valid])
+    s2 = np.median(b2.frames[2].depth[valid] / gt[valid])
+    assert 0.8 < s1 < 1.2 and abs(s1 - s2) > 1e-4  # a scale error, different per batch
+    # consecutive predictions of the same frame disagree beyond the scale (the low-frequency warp)
+    ratio = (b1.frames[2].depth / s1) / (b2.frames[2].depth / s2)
+    assert np.std(ratio[valid]) > 1e-3
+    # confidence correlates with error: the most confident half is more accurate
+    err = np.abs(b1.frames[2].depth / s1 - gt)[valid]
+    conf = b1.frames[2].conf[valid]
+    hi = conf > np.median(conf)
+    assert err[hi].mean() < err[~hi].mean()
+    # prior poses are noisy but close
+    T_true = np.linalg.inv(frames[0].T_world_cam) @ frames[2].T_world_cam
+    dt = np.linalg.norm(b1.frames[2].T_anchor_cam[:3, 3] / s1 - T_true[:3, 3])
+    assert 1e-4 < dt < 0.3
+    m = b1.matches[(1, 2)]
+    assert len(m.uv_a) > 30 and m.conf.min() >= 0 and m.conf.max() <= 1
+    # same seed, same outputs
+    again = make_prior("simulated:mapanything", seed=3).predict(frames)
+    np.testing.assert_array_equal(again.frames[1].depth, b1.frames[1].depth)
+
+
+def test_simulated_needs_ground_truth_and_unknown_profile():
+    cam = PinholeCamera(16, 12, 10.0, 10.0, 7.5, 5.5)
+    f = Frame(0, 0.0, np.zeros((12, 16, 3), np.uint8), cam)
+    with pytest.raises(PriorError, match="ground-truth depth"):
+        make_prior("simulated:mast3r").predict([f])
+    with pytest.raises(PriorError, match="unknown simulated-prior profile"):
+        make_prior("simulated:perfect")
+    with pytest.raises(PriorError, match="no sensor depth"):
+        make_prior("sensor").predict([f])
+    f.depth = np.zeros((12, 16), np.float32)
+    with pytest.raises(PriorError, match="empty"):
+        make_prior("sensor").predict([f])
+
+
+def test_export_prior_reads_back_identically(indoor_seq, tmp_path):
+    out = tmp_path / "prior"
+    r = run_cli("export-prior", "--data", indoor_seq, "--prior", "simulated:mapanything", "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "prior.json").read_text())
+    assert meta["frames"] == list(range(8)) and meta["source"]["profile"] == "mapanything"
+    # the same export in-process (same seed) gives what the files hold, bit for bit
+    from slam_core.priors.export import export_prior
+
+    seq = BlendslamSequence(indoor_seq)
+    written = export_prior(seq, make_prior("simulated:mapanything"), tmp_path / "again", progress=False)
+    pre = PrecomputedPrior(out)
+    for pf in written:
+        back, T = pre.load_frame(pf.index)
+        np.testing.assert_array_equal(back.depth, pf.depth)
+        np.testing.assert_array_equal(back.conf, pf.conf)
+        np.testing.assert_array_equal(back.pts_cam, pf.pts_cam)
+        np.testing.assert_array_equal(T, pf.T_anchor_cam)
+    b = pre.predict([seq[3], seq[4]], pairs=[(0, 1)])
+    assert (0, 1) in b.matches and len(b.matches[(0, 1)].uv_a) > 0
+    with pytest.raises(PriorError, match="no precomputed prior for frame"):
+        pre.load_frame(99)
+    with pytest.raises(PriorError, match="missing"):
+        PrecomputedPrior(tmp_path)
+
+
+# ---------------------------------------------------------------- adapters against stand-in modules
+
+def plane_depth(cam: PinholeCamera):
+    """A slanted plane n . p = c seen by ``cam``: depth at every pixel centre."""
+    n = np.array([0.2, -0.1, 1.0])
+    c = 2.0
+    u, v = cam.pixel_grid()
+    d = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], -1)
+    return c / (d @ n)
+
+
+def plane_points(cam):
+    z = plane_depth(cam)
+    return cam.backproject_depth(z).astype(np.float32)
+
+
+@pytest.fixture
+def stand_ins(monkeypatch, tmp_path):
+    """Fake upstream packages with the exact keys and shapes of dust3r / mast3r / mapanything."""
+    orig = PinholeCamera(640, 480, 500.0, 500.0, 319.5, 239.5)
+    ckpt = tmp_path / "weights.pth"
+    ckpt.write_bytes(b"fake")
+
+    class FakeModel:
+        @classmethod
+        def from_pretrained(cls, path):
+            assert path == str(ckpt)
+            return cls()
+
+        def to(self, device):
+            return self
+
+        def eval(self):
+            return self
+
+        def infer(self, views, memory_efficient_inference=False):
+            out = []
+            for k, v in enumerate(views):
+                assert v["img"].shape == (1, 3, 392, 518) and v["data_norm_type"] == ["dinov2"]
+                cam = mapanything_geometry(orig).camera
+                pts = torch.from_numpy(plane_points(cam))[None]
+                T = torch.eye(4)[None]
+                T[0, 0, 3] = 0.1 * k
+                out.append({"pts3d": pts, "pts3d_cam": pts, "depth_z": pts[..., 2:], "intrinsics": torch.from_numpy(cam.K)[None],
+                            "camera_poses": T, "conf": torch.full((1, 392, 518), 5.0), "mask": torch.ones(1, 392, 518, 1),
+                            "metric_scaling_factor": torch.ones(1)})
+            return out
+
+    def inference(pairs, model, device, batch_size=1, verbose=True):
+        (v1, v2), = pairs
+        H, W = v1["true_shape"][0]
+        assert v1["img"].shape == (1, 3, H, W) and float(v1["img"].min()) >= -1 and float(v1["img"].max()) <= 1
+        cam = dust3r_geometry(orig).camera  # the test's own copy of the documented preprocessing
+        assert (W, H) == (cam.width, cam.height) == (512, 384)
+        pts = torch.from_numpy(plane_points(cam))[None]
+        desc = torch.randn(1, H, W, 24)
+        pred = {"pts3d": pts, "conf": torch.full((1, H, W), 3.0), "desc": desc, "desc_conf": torch.full((1, H, W), 2.0)}
+        return {"view1": v1, "view2": v2, "pred1": pred, "pred2": {**pred, "pts3d_in_other_view": pts}}
+
+    def fast_reciprocal_NNs(d1, d2, subsample_or_initxy1=8, device="cpu", dist="dot", block_size=2**13):
+        H, W = d1.shape[:2]
+        y, x = np.mgrid[subsample_or_initxy1 // 2:H:subsample_or_initxy1, subsample_or_initxy1 // 2:W:subsample_or_initxy1]
+        xy = np.stack([x.ravel(), y.ravel()], 1)
+        return xy, xy.copy()
+
+    mods = {
+        "dust3r": types.ModuleType("dust3r"), "dust3r.inference": types.ModuleType("dust3r.inference"),
+        "dust3r.model": types.ModuleType("dust3r.model"), "mast3r": types.ModuleType("mast3r"),
+        "mast3r.model": types.ModuleType("mast3r.model"), "mast3r.fast_nn": types.ModuleType("mast3r.fast_nn"),
+        "mapanything": types.ModuleType("mapanything"), "mapanything.models": types.ModuleType("mapanything.models"),
+    }
+    mods["dust3r.inference"].inference = inference
+    mods["dust3r.model"].AsymmetricCroCo3DStereo = FakeModel
+    mods["mast3r.model"].AsymmetricMASt3R = FakeModel
+    mods["mast3r.fast_nn"].fast_reciprocal_NNs = fast_reciprocal_NNs
+    mods["mapanything.models"].MapAnything = FakeModel
+    for k, m in mods.items():
+        monkeypatch.setitem(sys.modules, k, m)
+    rgb = (np.random.default_rng(0).random((480, 640, 3)) * 255).astype(np.uint8)
+    return orig, ckpt, Frame(5, 0.0, rgb, orig), Frame(6, 0.1, rgb, orig)
+
+
+def test_dust3r_preprocessing_rule():
+    g = dust3r_geometry(PinholeCamera(640, 480, 500.0, 500.0, 319.5, 239.5))
+    assert (g.rw, g.rh, g.x0, g.y0, g.w, g.h) == (512, 384, 0, 0, 512, 384)
+    g = dust3r_geometry(PinholeCamera(1241, 376, 718.0, 718.0, 607.0, 185.0))  # KITTI: crop both ways
+    assert (g.rw, g.rh) == (512, 155) and (g.w, g.h) == (512, 144) and g.y0 == 5
+    x, y = g.to_net(*g.to_orig(np.array([3.0, 100.0]), np.array([7.0, 50.0])))
+    np.testing.assert_allclose(x, [3.0, 100.0]) and np.testing.assert_allclose(y, [7.0, 50.0])
+    sq = dust3r_geometry(PinholeCamera(600, 600, 500.0, 500.0, 299.5, 299.5))
+    assert (sq.w, sq.h) == (512, 384)
+
+
+@pytest.mark.parametrize("name", ["mast3r", "dust3r", "mapanything"])
+def test_adapters_convert_exactly(stand_ins, name):
+    orig, ckpt, fa, fb = stand_ins
+    prior = make_prior(f"{name}:{ckpt}")
+    b = prior.predict([fa, fb], pairs=[(0, 1)] if prior.provides_matches else [])
+    truth = plane_depth(orig)
+    p = b.frames[0]
+    covered = p.conf > 0
+    assert covered.mean() > 0.95
+    err = np.abs(p.depth - truth)[covered]
+    assert np.percentile(err, 99) < 1e-3, np.percentile(err, 99)  # bilinear on a plane: exact up to rounding
+    np.testing.assert_allclose(p.pts_cam[covered][:, 2], p.depth[covered])
+    if name == "mapanything":
+        assert abs(b.frames[1].T_anchor_cam[0, 3] - 0.1) < 1e-6
+    if name == "mast3r":
+        m = b.matches[(0, 1)]
+        g = dust3r_geometry(orig)
+        x, y = g.to_net(m.uv_a[:, 0], m.uv_a[:, 1])
+        np.testing.assert_allclose(x % 8, 4, atol=1e-3)  # net-grid samples mapped back to original pixels
+        np.testing.assert_allclose(m.uv_a, m.uv_b)
+        assert ((m.conf > 0) & (m.conf < 1)).all()
+
+
+def test_adapter_errors(monkeypatch, tmp_path):
+    monkeypatch.delenv("BLENDSLAM_MAST3R_CKPT", raising=False)
+    with pytest.raises(PriorError, match="no checkpoint"):
+        make_prior("mast3r")
+    with pytest.raises(PriorError, match="not found"):
+        make_prior(f"dust3r:{tmp_path / 'nope.pth'}")
+    (tmp_path / "w.pth").write_bytes(b"x")
+    monkeypatch.setenv("BLENDSLAM_MAPANYTHING_CKPT", str(tmp_path / "w.pth"))
+    monkeypatch.setitem(sys.modules, "mapanything", None)
+    monkeypatch.setitem(sys.modules, "mapanything.models", None)
+    with pytest.raises(PriorError, match="upstream package"):
+        make_prior("mapanything")
+    with pytest.raises(PriorError, match="unknown prior"):
+        make_prior("vggt")
