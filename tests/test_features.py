@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+
+from slam_core.camera import PinholeCamera
+from slam_core.data.sequence import Frame
+from slam_core.features import DINOv3Features, FeatureError, LabelFeatures, cosine_scores
+
+NAMES = {0: "void", 1: "wall", 2: "floor", 5: "table", 6: "chair", 7: "sofa", 8: "bed", 12: "plant"}
+
+
+def label_frame():
+    cls = np.full((48, 64), 1, np.uint16)
+    cls[30:, :] = 2
+    cls[10:30, 5:30] = 7     # a sofa
+    cls[12:28, 40:55] = 6    # a chair
+    return Frame(0, 0.0, np.zeros((48, 64, 3), np.uint8), PinholeCamera(64, 48, 50, 50, 31.5, 23.5), class_id=cls)
+
+
+def test_couch_finds_the_sofa():
+    lf = LabelFeatures(NAMES, stride=2)
+    fm = lf(label_frame())
+    q = lf.encode_text(["couch"])[0]
+    scores = cosine_scores(fm.grid.reshape(-1, lf.dim), q).reshape(fm.grid.shape[:2])
+    v, u = np.unravel_index(np.argmax(scores), scores.shape)
+    assert label_frame().class_id[int(fm.offset + v * fm.stride), int(fm.offset + u * fm.stride)] == 7
+    # per class: the sofa region scores highest for "couch", the chair region for "a wooden chair"
+    uv = np.array([[15.0, 20.0], [47.0, 20.0], [10.0, 40.0]])  # sofa, chair, floor pixels
+    f = fm.sample(uv)
+    s = cosine_scores(f, lf.encode_text(["couch", "a wooden chair", "the floor"]))
+    assert list(np.argmax(s, axis=1)) == [0, 1, 2]
+    # features blend at boundaries: a pixel on the sofa/wall edge is less sofa-like than the middle
+    edge, mid = fm.sample(np.array([[5.0, 10.0], [17.0, 20.0]]))
+    assert cosine_scores(edge[None], q)[0] < cosine_scores(mid[None], q)[0]
+
+
+def test_label_features_need_labels():
+    f = label_frame()
+    f.class_id = None
+    with pytest.raises(FeatureError, match="class labels"):
+        LabelFeatures(NAMES)(f)
+
+
+def test_dinov3_plumbing_with_a_tiny_random_model():
+    from transformers import DINOv3ViTConfig
+
+    cfg = DINOv3ViTConfig(hidden_size=64, num_hidden_layers=2, num_attention_heads=4, intermediate_size=128,
+                          patch_size=16, num_register_tokens=4)
+    fe = DINOv3Features(config=cfg)
+    frame = Frame(0, 0.0, (np.random.default_rng(0).random((240, 320, 3)) * 255).astype(np.uint8),
+                  PinholeCamera(320, 240, 260, 260, 159.5, 119.5))
+    fm = fe(frame)
+    assert fm.grid.shape == (15, 20, 64) and fm.stride == 16.0 and fm.offset == 7.5
+    s = fm.sample(np.array([[7.5, 7.5], [319.0, 239.0]]))
+    np.testing.assert_allclose(s[0], fm.grid[0, 0], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(s, axis=1), 1.0, atol=1e-5)
+    with pytest.raises(FeatureError, match="dino.txt"):
+        fe.encode_text(["chair"])
+    with pytest.raises(FeatureError, match="local weights"):
+        DINOv3Features(model_dir="/nonexistent")
