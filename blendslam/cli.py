@@ -46,7 +46,34 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", required=True, help="output folder")
     x.add_argument("--seed", type=int, default=0)
     x.add_argument("--quiet", action="store_true")
+    v = sub.add_parser("eval", help="evaluate a run folder against its sequence (writes metrics.json and plots)")
+    v.add_argument("--run", required=True, help="run folder (docs/run-format.md)")
+    v.add_argument("--data", required=True, help="the sequence the run was made on")
+    v.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
+    v.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
+
+
+def _eval_run(a) -> int:
+    import json
+
+    from slam_core.data import open_sequence
+    from slam_core.metrics.evaluate import evaluate_run
+
+    res = evaluate_run(a.run, open_sequence(a.data), align=a.align)
+    rows = [("ATE rmse (m)", "ate_rmse_m"), ("RPE trans (m)", "rpe_trans_m"), ("RPE rot (deg)", "rpe_rot_deg"),
+            ("scale error", "scale_error"), ("accuracy (m)", "accuracy_m"), ("completion (m)", "completion_m"),
+            ("F1 @ 5 cm", "f1_5cm"), ("F1 @ 20 cm", "f1_20cm"), ("normal consistency", "normal_consistency"),
+            ("PSNR (dB)", "psnr"), ("SSIM", "ssim"), ("mIoU", "miou"), ("f-mIoU", "fmiou")]
+    print(f"evaluation of {a.run} on {a.data}")
+    for label, key in rows:
+        if key in res:
+            print(f"  {label:<20} {res[key]:.4f}")
+    for p in res.get("plots", []):
+        print(f"  plot: {p}")
+    if a.json:
+        print(json.dumps(res))
+    return 0
 
 
 def _export_prior(a) -> int:
@@ -90,6 +117,8 @@ def main(argv=None) -> int:
             from blendslam.demo import run_demo
 
             return run_demo(a.out, frames=a.frames, resolution=a.resolution, seed=a.seed)
+        if a.command == "eval":
+            return _eval_run(a)
         if a.command == "export-prior":
             return _export_prior(a)
         if a.command == "eval-traj":

@@ -1,0 +1,159 @@
+"""``blendslam eval``: every metric that applies to a run folder (docs/run-format.md) and its sequence."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from slam_core.metrics.geometry import psnr, reconstruction_metrics, semantic_metrics, ssim
+from slam_core.metrics.trajectory import EvaluationError, evaluate_trajectory, read_trajectory
+
+
+def _visible_gt_points(seq, P: np.ndarray, frames: list[int]) -> np.ndarray:
+    """Mask of GT points seen by at least one of ``frames`` (depth-consistent projection)."""
+    seen = np.zeros(len(P), bool)
+    cam = seq.camera
+    for i in frames:
+        f = seq[i]
+        if f.depth is None or f.T_world_cam is None:
+            continue
+        T = np.linalg.inv(f.T_world_cam)
+        Q = P @ T[:3, :3].T + T[:3, 3]
+        uv, z = cam.project(Q)
+        u, v = np.round(uv[:, 0]), np.round(uv[:, 1])
+        ok = (z > 0.05) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        idx = np.nonzero(ok)[0]
+        d = f.depth[v[idx].astype(int), u[idx].astype(int)]
+        vis = (d > 0) & (np.abs(d - z[idx]) < 0.05 + 0.02 * z[idx])
+        seen[idx[vis]] = True
+    return seen
+
+
+def _fused_gt(seq, frames: list[int], voxel=0.01):
+    from slam_core.registration import PointSet
+
+    pts = []
+    for i in frames:
+        f = seq[i]
+        if f.depth is None or f.T_world_cam is None:
+            continue
+        X = seq.camera.backproject_depth(f.depth)[f.depth > 0]
+        pts.append(X @ f.T_world_cam[:3, :3].T + f.T_world_cam[:3, 3])
+    if not pts:
+        return None
+    ps = PointSet(np.concatenate(pts)).voxel_downsample(voxel).with_normals(radius=3 * voxel)
+    return ps.points, ps.normals, None
+
+
+def plot_trajectory(m, out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    g, e, err = m.gt_xyz, m.est_xyz_aligned, m.errors_m
+    # the two axes with the largest spread give "from above" for any world-up convention
+    ax_ids = np.argsort(-np.ptp(g, axis=0))[:2]
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(g[:, ax_ids[0]], g[:, ax_ids[1]], "k--", lw=1, label="ground truth")
+    sc = ax.scatter(e[:, ax_ids[0]], e[:, ax_ids[1]], c=err, cmap="viridis", s=8, label="estimate")
+    fig.colorbar(sc, ax=ax, label="position error (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("xyz"[ax_ids[0]] + " (m)")
+    ax.set_ylabel("xyz"[ax_ids[1]] + " (m)")
+    ax.set_title(f"trajectory ({m.align}-aligned), ATE {m.ate_rmse_m * 100:.2f} cm")
+    ax.legend(loc="best")
+    p1 = out_dir / "trajectory_top.png"
+    fig.tight_layout()
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.plot(m.timestamps - m.timestamps[0], err * 100, "b-", lw=1)
+    ax.axhline(m.ate_rmse_m * 100, color="r", ls="--", lw=1, label=f"RMSE {m.ate_rmse_m * 100:.2f} cm")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (cm)")
+    ax.legend(loc="best")
+    p2 = out_dir / "error_over_time.png"
+    fig.tight_layout()
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    return [p1, p2]
+
+
+def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 30, plots: bool = True) -> dict:
+    run = Path(run)
+    traj_p = run / "trajectory.txt"
+    if not traj_p.is_file():
+        raise EvaluationError(f"{run}: no trajectory.txt (not a run folder)")
+    if not seq.has_groundtruth:
+        raise EvaluationError(f"{getattr(seq, 'root', seq)}: the sequence has no ground truth to evaluate against")
+    t_est, T_est = read_trajectory(traj_p)
+    t_gt, T_gt = seq.timestamps(), seq.groundtruth_poses()
+    max_dt = 0.5 * float(np.median(np.diff(t_gt))) if len(t_gt) > 1 else 0.01  # half a frame
+    m = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align=align, max_dt=max_dt)
+    res = m.summary()
+    # the same alignment (estimate -> ground-truth world) moves the map
+    from slam_core.geometry.lie import umeyama
+    from slam_core.metrics.trajectory import match_timestamps
+
+    ig, ie = match_timestamps(t_gt, t_est, max_dt=max_dt)
+    ok = np.isfinite(T_gt[ig]).all((1, 2))
+    ig, ie = ig[ok], ie[ok]
+    if align == "none":
+        R, t, s = np.eye(3), np.zeros(3), 1.0
+    else:
+        R, t, s = umeyama(T_est[ie, :3, 3], T_gt[ig, :3, 3], with_scale=align == "sim3")
+    frame_of_est = dict(zip(ie.tolist(), ig.tolist()))
+    kf_p = run / "keyframes.txt"
+    keyframes = set(int(x) for x in kf_p.read_text().split()) if kf_p.is_file() else set()
+    map_p = run / "map.ply"
+    if map_p.is_file():
+        from slam_core.gaussians import GaussianMap
+
+        gm = GaussianMap.load_ply(map_p)
+        P = gm.means.double().numpy() * s @ R.T + t
+        N = gm.normals.double().numpy() @ R.T
+        eval_frames = sorted(set(ig.tolist()))[:: max(1, len(ig) // 50)]
+        gt = None
+        if hasattr(seq, "scene_points"):
+            sp = seq.scene_points()
+            G = np.stack([sp["x"], sp["y"], sp["z"]], 1).astype(np.float64)
+            GN = np.stack([sp["nx"], sp["ny"], sp["nz"]], 1).astype(np.float64)
+            seen = _visible_gt_points(seq, G, eval_frames)
+            gt = (G, GN, sp["class"].astype(np.int64), seen)
+        else:
+            fused = _fused_gt(seq, eval_frames)
+            gt = None if fused is None else (*fused, None)
+        if gt is not None and len(gt[0]) and len(P):
+            rec = reconstruction_metrics(P, gt[0], N, gt[1], complete_mask=gt[3])
+            res.update(rec)
+            res["map_gaussians"] = len(gm)
+            if gt[2] is not None and bool((gm.class_ids >= 0).any()):
+                from scipy.spatial import cKDTree
+
+                labelled = gm.class_ids.numpy() >= 0
+                G_seen = gt[0] if gt[3] is None else gt[0][gt[3]]
+                cls_seen = gt[2] if gt[3] is None else gt[2][gt[3]]
+                _, j = cKDTree(P[labelled]).query(G_seen)  # each seen GT point takes its nearest Gaussian's class
+                res.update(semantic_metrics(gm.class_ids.numpy()[labelled][j], cls_seen))
+        # held-out frames rendered from the estimated poses
+        import torch
+
+        held = [k for k in range(len(t_est)) if k not in keyframes and k in frame_of_est][:max_render_frames]
+        if held and len(gm):
+            ps, ss = [], []
+            for k in held:
+                f = seq[frame_of_est[k]]
+                out = gm.render(seq.camera, torch.from_numpy(T_est[k]).float())
+                img = out.color.clamp(0, 1).numpy()
+                ref = f.rgb.astype(np.float64) / 255.0
+                ps.append(psnr(img, ref))
+                ss.append(ssim(img, ref))
+            res["psnr"], res["ssim"], res["render_frames"] = float(np.mean(ps)), float(np.mean(ss)), len(held)
+    if plots:
+        res["plots"] = [str(p) for p in plot_trajectory(m, run / "plots")]
+    (run / "metrics.json").write_text(json.dumps(res, indent=2) + "\n")
+    return res

@@ -1,0 +1,92 @@
+"""Map, image and semantic metrics on cases with known answers; blendslam eval on a synthetic run."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from slam_core.data import BlendslamSequence
+from slam_core.gaussians import GaussianMap
+from slam_core.io.tum import write_tum
+from slam_core.metrics.geometry import psnr, reconstruction_metrics, semantic_metrics, ssim
+from tests.conftest import run_cli
+
+
+def test_reconstruction_metrics_known_answers():
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(-1, 1, (4000, 3))
+    same = reconstruction_metrics(gt, gt, np.tile([0, 0, 1.0], (4000, 1)), np.tile([0, 0, -1.0], (4000, 1)))
+    assert same["accuracy_m"] == 0 and same["f1_5cm"] == 1 and same["normal_consistency"] == 1
+    x, y = np.meshgrid(np.arange(-0.5, 0.5, 0.01), np.arange(-0.5, 0.5, 0.01))
+    plane = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    half = plane[plane[:, 0] < 0] + [0, 0, 0.1]  # half the plane, 10 cm off
+    m = reconstruction_metrics(half, plane)
+    assert m["accuracy_m"] == pytest.approx(0.1) and m["precision_5cm"] == 0 and m["precision_20cm"] == 1
+    assert 0.6 < m["recall_20cm"] < 0.75 and m["f1_5cm"] == 0
+    seen = plane[:, 0] < 0
+    m2 = reconstruction_metrics(half, plane, complete_mask=seen)
+    assert m2["recall_20cm"] == 1 and m2["completion_m"] == pytest.approx(0.1)
+    with pytest.raises(ValueError):
+        reconstruction_metrics(np.zeros((0, 3)), gt)
+
+
+def test_psnr_ssim():
+    a = np.full((32, 32, 3), 0.5)
+    b = a + 0.1
+    assert abs(psnr(b, a) - 20.0) < 1e-9 and psnr(a, a) == float("inf")
+    # constant images: SSIM = (2ab + C1) / (a^2 + b^2 + C1)
+    c1 = 0.01**2
+    assert abs(ssim(b, a) - (2 * 0.5 * 0.6 + c1) / (0.25 + 0.36 + c1)) < 1e-9
+    rng = np.random.default_rng(1)
+    img = rng.random((40, 40, 3))
+    assert ssim(img, img) == pytest.approx(1.0) and ssim(np.clip(img + 0.2 * rng.normal(size=img.shape), 0, 1), img) < 0.9
+
+
+def test_semantic_metrics():
+    gt = np.array([1, 1, 1, 2, 2, 3, 0])
+    pred = np.array([1, 1, 2, 2, 2, 1, 5])
+    m = semantic_metrics(pred, gt)  # class 0 ignored
+    iou = [2 / 4, 2 / 3, 0.0]
+    assert m["miou"] == pytest.approx(np.mean(iou))
+    assert m["fmiou"] == pytest.approx((3 * iou[0] + 2 * iou[1] + 1 * iou[2]) / 6)
+    assert m["semantic_accuracy"] == pytest.approx(4 / 6)
+
+
+def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
+    """A 'run' whose trajectory is the ground truth in another similarity frame and whose map is
+    the true surface: near-zero errors, F1 near 1, semantics exact; plots written."""
+    seq = BlendslamSequence(indoor_seq)
+    T = seq.groundtruth_poses()
+    S = np.eye(4)
+    S[:3, :3] = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+    S[:3, 3] = [2.0, -1.0, 0.5]
+    scale = 0.5
+    T_est = np.einsum("ij,njk->nik", S, T)
+    T_est[:, :3, 3] *= scale
+    run = tmp_path / "run"
+    run.mkdir()
+    write_tum(run / "trajectory.txt", seq.timestamps(), T_est)
+    (run / "keyframes.txt").write_text("0\n2\n4\n6\n")
+    sp = seq.scene_points()[::40]
+    P = np.stack([sp["x"], sp["y"], sp["z"]], 1).astype(np.float64)
+    N = np.stack([sp["nx"], sp["ny"], sp["nz"]], 1)
+    Pe = scale * (P @ S[:3, :3].T + S[:3, 3])
+    gm = GaussianMap.create(torch.tensor(Pe, dtype=torch.float32), scales=torch.full((len(P), 3), 0.01 * scale),
+                            colors=torch.tensor(np.stack([sp["red"], sp["green"], sp["blue"]], 1) / 255.0, dtype=torch.float32),
+                            opacities=torch.full((len(P),), 0.9), normals=torch.tensor(N @ S[:3, :3].T, dtype=torch.float32),
+                            class_ids=torch.tensor(sp["class"].astype(np.int64)))
+    gm.save_ply(run / "map.ply")
+    r = run_cli("eval", "--run", run, "--data", indoor_seq, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["ate_rmse_m"] < 1e-6 and abs(res["scale"] - 1 / scale) < 1e-6 and res["scale_error"] > 0.9
+    assert res["accuracy_m"] < 1e-4 and res["f1_20cm"] > 0.99 and res["normal_consistency"] > 0.9
+    assert res["miou"] > 0.8 and 5 < res["psnr"] < 60 and res["render_frames"] == 4
+    for p in res["plots"]:
+        from slam_core.io.images import read_png
+
+        assert read_png(p).shape[0] > 100
+    assert json.loads((run / "metrics.json").read_text())["ate_rmse_m"] == res["ate_rmse_m"]
+    bad = run_cli("eval", "--run", tmp_path, "--data", indoor_seq)
+    assert bad.returncode == 2 and "trajectory.txt" in bad.stderr
