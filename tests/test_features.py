@@ -57,3 +57,49 @@ def test_dinov3_plumbing_with_a_tiny_random_model():
         fe.encode_text(["chair"])
     with pytest.raises(FeatureError, match="local weights"):
         DINOv3Features(model_dir="/nonexistent")
+
+
+def test_dinotxt_against_a_stand_in_hub(monkeypatch, tmp_path):
+    """The dino.txt path with a stand-in for torch.hub.load's (model, tokenizer) and its exact API."""
+    import torch
+
+    from slam_core.features import DinoTxtFeatures
+
+    (tmp_path / "repo").mkdir()
+    for name in ("head.pth", "backbone.pth"):
+        (tmp_path / name).write_bytes(b"w")
+
+    class Tok:
+        def tokenize(self, texts):
+            return torch.tensor([[len(t)] * 77 for t in texts])
+
+    class Model(torch.nn.Module):
+        def encode_image_with_patch_tokens(self, x, normalize=False):
+            b, _, h, w = x.shape
+            n = (h // 16) * (w // 16)
+            patch = torch.zeros(b, n, 1024)
+            patch[..., 3] = 1.0  # every patch points along axis 3
+            return torch.zeros(b, 2048), patch, torch.zeros(b, n, 1024)
+
+        def encode_text(self, tokens):
+            e = torch.zeros(len(tokens), 2048)
+            e[:, 0] = 5.0          # the global half: must be dropped
+            e[:, 1024 + 3] = 1.0   # the patch-aligned half
+            return e
+
+    calls = {}
+
+    def fake_load(repo, entry, source, weights, backbone_weights):
+        calls.update(repo=repo, entry=entry, source=source)
+        return Model(), Tok()
+
+    monkeypatch.setattr(torch.hub, "load", fake_load)
+    fe = DinoTxtFeatures(str(tmp_path / "repo"), str(tmp_path / "head.pth"), str(tmp_path / "backbone.pth"))
+    assert calls == {"repo": str(tmp_path / "repo"), "entry": "dinov3_vitl16_dinotxt_tet1280d20h24l", "source": "local"}
+    frame = Frame(0, 0.0, np.zeros((48, 64, 3), np.uint8), PinholeCamera(64, 48, 50, 50, 31.5, 23.5))
+    fm = fe(frame)
+    q = fe.encode_text(["chair"])
+    assert fm.grid.shape == (3, 4, 1024) and q.shape == (1, 1024)
+    np.testing.assert_allclose(cosine_scores(fm.grid.reshape(-1, 1024), q[0]), 1.0, atol=1e-6)
+    with pytest.raises(FeatureError, match="BLENDSLAM_DINOV3_REPO"):
+        DinoTxtFeatures(None)

@@ -145,12 +145,65 @@ class DINOv3Features:
         return FeatureMap(grid.astype(np.float32), float(stride), float(stride / 2 - 0.5))
 
     def encode_text(self, texts):
-        try:
-            import dinov3  # noqa: F401  (the dino.txt head lives only in the upstream repository)
-        except ImportError:
-            raise FeatureError("text queries on DINOv3 features need dino.txt from the upstream 'dinov3' package "
-                               "and its weights; use the embedded label features otherwise") from None
-        raise FeatureError("dino.txt text encoding is not wired yet: export the text embeddings and pass them as vectors")
+        raise FeatureError("the transformers DINOv3 backbone has no text tower: use DinoTxtFeatures (dino.txt, "
+                           "from a local facebookresearch/dinov3 checkout and its weights) for text queries")
+
+
+class DinoTxtFeatures:
+    """dino.txt: DINOv3 ViT-L/16 with its text-aligned head, from a local checkout of the upstream
+    repository (torch.hub, source="local") and local weights. Image side: the head's patch tokens
+    (1024-d) of ``encode_image_with_patch_tokens``; text side: the second half (the 1024-d
+    patch-aligned part) of ``encode_text``'s 2048-d embedding; compared by cosine."""
+
+    HUB_ENTRY = "dinov3_vitl16_dinotxt_tet1280d20h24l"
+
+    def __init__(self, repo_dir: str | None = None, weights: str | None = None, backbone_weights: str | None = None,
+                 device: str = "cpu"):
+        import torch
+
+        repo_dir = repo_dir or os.environ.get("BLENDSLAM_DINOV3_REPO")
+        weights = weights or os.environ.get("BLENDSLAM_DINOTXT_WEIGHTS")
+        backbone_weights = backbone_weights or os.environ.get("BLENDSLAM_DINOV3_WEIGHTS")
+        if not repo_dir or not os.path.isdir(repo_dir):
+            raise FeatureError("dino.txt needs a local facebookresearch/dinov3 checkout: set $BLENDSLAM_DINOV3_REPO")
+        for name, w in (("dino.txt head", weights), ("ViT-L/16 backbone", backbone_weights)):
+            if not w or not os.path.isfile(w):
+                raise FeatureError(f"dino.txt needs its {name} weights as a local file (got {w!r})")
+        self.model, self.tokenizer = torch.hub.load(repo_dir, self.HUB_ENTRY, source="local", weights=weights,
+                                                    backbone_weights=backbone_weights)
+        self.model = self.model.to(device).eval()
+        self.device = device
+        self.patch = 16
+
+    def __call__(self, frame) -> FeatureMap:
+        import cv2
+        import torch
+
+        H, W = frame.rgb.shape[:2]
+        p = self.patch
+        h16, w16 = max(p, int(round(H / p)) * p), max(p, int(round(W / p)) * p)
+        img = cv2.resize(frame.rgb, (w16, h16), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        img = (img - np.array([0.485, 0.456, 0.406], np.float32)) / np.array([0.229, 0.224, 0.225], np.float32)
+        x = torch.from_numpy(img).permute(2, 0, 1)[None].to(self.device)
+        with torch.no_grad():
+            _, patch_tokens, _ = self.model.encode_image_with_patch_tokens(x)
+        gh, gw = h16 // p, w16 // p
+        pt = patch_tokens[0]
+        if pt.shape[0] != gh * gw:
+            raise FeatureError(f"dino.txt returned {pt.shape[0]} patch tokens for a {gw}x{gh} grid")
+        grid = pt.reshape(gh, gw, -1).float().cpu().numpy()
+        grid /= np.maximum(np.linalg.norm(grid, axis=2, keepdims=True), 1e-12)
+        stride = W / gw
+        return FeatureMap(grid.astype(np.float32), float(stride), float(stride / 2 - 0.5))
+
+    def encode_text(self, texts) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            e = self.model.encode_text(self.tokenizer.tokenize(list(texts)).to(self.device))
+        e = e.float().cpu().numpy()
+        dense = e[:, e.shape[1] // 2:]  # the patch-aligned half
+        return (dense / np.maximum(np.linalg.norm(dense, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 
 def cosine_scores(features: np.ndarray, query: np.ndarray) -> np.ndarray:
