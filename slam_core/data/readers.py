@@ -40,6 +40,12 @@ def _read_image(path: Path, what: str):
         raise DatasetError(f"{path}: {what} frame missing or unreadable ({e})") from None
 
 
+def _read_color(path: Path) -> np.ndarray:
+    """An image as 3-channel uint8 (grey images, e.g. KITTI image_0, are repeated)."""
+    img = _read_image(path, "rgb")
+    return np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img
+
+
 def _resize(frame: Frame, cam: PinholeCamera) -> Frame:
     import cv2
 
@@ -60,6 +66,11 @@ class _Base(Sequence):
 
     def _finish(self, frame: Frame) -> Frame:
         return _resize(frame, self.camera)
+
+    def _index(self, i: int) -> int:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"frame {i} out of range (sequence has {len(self)})")
+        return i % len(self)
 
 
 def _read_list(path: Path) -> list[tuple[float, list[str]]]:
@@ -181,9 +192,7 @@ class TUMSequence(_Base):
         return np.array([np.full((4, 4), np.nan) if p is None else p for p in self._poses])
 
     def __getitem__(self, i):
-        if not -len(self) <= i < len(self):
-            raise IndexError(i)
-        i %= len(self)
+        i = self._index(i)
         rgb = _read_image(self.root / self._rgb[i], "rgb")
         depth = None
         if self._depth[i] is not None:
@@ -250,9 +259,7 @@ class SevenScenesSequence(_Base):
         return np.stack([self._pose(i) for i in range(len(self))])
 
     def __getitem__(self, i):
-        if not -len(self) <= i < len(self):
-            raise IndexError(i)
-        i %= len(self)
+        i = self._index(i)
         fid = self._ids[i]
         rgb = _read_image(self.folder / f"frame-{fid:06d}.color.png", "rgb")
         d = _read_image(self.folder / f"frame-{fid:06d}.depth.png", "depth")
@@ -327,12 +334,8 @@ class KITTISequence(_Base):
         return self._poses.copy()
 
     def __getitem__(self, i):
-        if not -len(self) <= i < len(self):
-            raise IndexError(i)
-        i %= len(self)
-        img = _read_image(self._images[i], "rgb")
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, 2)
+        i = self._index(i)
+        img = _read_color(self._images[i])
         T = None if self._poses is None else self._poses[i]
         return self._finish(Frame(i, float(self._t[i]), img, self.native_camera, None, T))
 
@@ -360,12 +363,8 @@ class ImageFolderSequence(_Base):
         return np.arange(len(self)) / self.fps
 
     def __getitem__(self, i):
-        if not -len(self) <= i < len(self):
-            raise IndexError(i)
-        i %= len(self)
-        img = _read_image(self._images[i], "rgb")
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, 2)
+        i = self._index(i)
+        img = _read_color(self._images[i])
         if img.shape[:2] != (self.native_camera.height, self.native_camera.width):
             raise DatasetError(f"{self._images[i]}: size {img.shape[1]}x{img.shape[0]} differs from the first image")
         return self._finish(Frame(i, i / self.fps, img, self.native_camera))

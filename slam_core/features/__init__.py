@@ -127,22 +127,12 @@ class DINOv3Features:
         self.dim = int(cfg.hidden_size)
 
     def __call__(self, frame) -> FeatureMap:
-        import cv2
         import torch
 
-        H, W = frame.rgb.shape[:2]
-        p = self.patch
-        h16, w16 = max(p, int(round(H / p)) * p), max(p, int(round(W / p)) * p)
-        img = cv2.resize(frame.rgb, (w16, h16), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-        img = (img - np.array([0.485, 0.456, 0.406], np.float32)) / np.array([0.229, 0.224, 0.225], np.float32)
-        x = torch.from_numpy(img).permute(2, 0, 1)[None].to(self.device)
+        x, gh, gw = _dino_input(frame.rgb, self.patch, self.device)
         with torch.no_grad():
             tok = self.model(pixel_values=x).last_hidden_state[0, 1 + self.n_reg:]
-        grid = tok.reshape(h16 // p, w16 // p, -1).cpu().numpy()
-        grid /= np.maximum(np.linalg.norm(grid, axis=2, keepdims=True), 1e-12)
-        # patch centres in original pixels: stride W / (w16 / p) (x and y scale alike up to rounding)
-        stride = W / (w16 / p)
-        return FeatureMap(grid.astype(np.float32), float(stride), float(stride / 2 - 0.5))
+        return _patch_feature_map(tok, gh, gw, frame.rgb.shape[1])
 
     def encode_text(self, texts):
         raise FeatureError("the transformers DINOv3 backbone has no text tower: use DinoTxtFeatures (dino.txt, "
@@ -176,25 +166,12 @@ class DinoTxtFeatures:
         self.patch = 16
 
     def __call__(self, frame) -> FeatureMap:
-        import cv2
         import torch
 
-        H, W = frame.rgb.shape[:2]
-        p = self.patch
-        h16, w16 = max(p, int(round(H / p)) * p), max(p, int(round(W / p)) * p)
-        img = cv2.resize(frame.rgb, (w16, h16), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-        img = (img - np.array([0.485, 0.456, 0.406], np.float32)) / np.array([0.229, 0.224, 0.225], np.float32)
-        x = torch.from_numpy(img).permute(2, 0, 1)[None].to(self.device)
+        x, gh, gw = _dino_input(frame.rgb, self.patch, self.device)
         with torch.no_grad():
             _, patch_tokens, _ = self.model.encode_image_with_patch_tokens(x)
-        gh, gw = h16 // p, w16 // p
-        pt = patch_tokens[0]
-        if pt.shape[0] != gh * gw:
-            raise FeatureError(f"dino.txt returned {pt.shape[0]} patch tokens for a {gw}x{gh} grid")
-        grid = pt.reshape(gh, gw, -1).float().cpu().numpy()
-        grid /= np.maximum(np.linalg.norm(grid, axis=2, keepdims=True), 1e-12)
-        stride = W / gw
-        return FeatureMap(grid.astype(np.float32), float(stride), float(stride / 2 - 0.5))
+        return _patch_feature_map(patch_tokens[0], gh, gw, frame.rgb.shape[1])
 
     def encode_text(self, texts) -> np.ndarray:
         import torch
@@ -204,6 +181,28 @@ class DinoTxtFeatures:
         e = e.float().cpu().numpy()
         dense = e[:, e.shape[1] // 2:]  # the patch-aligned half
         return (dense / np.maximum(np.linalg.norm(dense, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def _dino_input(rgb: np.ndarray, patch: int, device):
+    """Resize to multiples of the patch size, ImageNet-normalise: (tensor [1, 3, h, w], grid h, grid w)."""
+    import cv2
+    import torch
+
+    H, W = rgb.shape[:2]
+    h16, w16 = max(patch, int(round(H / patch)) * patch), max(patch, int(round(W / patch)) * patch)
+    img = cv2.resize(rgb, (w16, h16), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    img = (img - np.array([0.485, 0.456, 0.406], np.float32)) / np.array([0.229, 0.224, 0.225], np.float32)
+    return torch.from_numpy(img).permute(2, 0, 1)[None].to(device), h16 // patch, w16 // patch
+
+
+def _patch_feature_map(tokens, gh: int, gw: int, width: int) -> FeatureMap:
+    """Patch tokens [gh * gw, D] -> unit FeatureMap whose cells sit at the patch centres (original pixels)."""
+    if tokens.shape[0] != gh * gw:
+        raise FeatureError(f"{tokens.shape[0]} patch tokens for a {gw}x{gh} grid")
+    grid = tokens.reshape(gh, gw, -1).float().cpu().numpy()
+    grid /= np.maximum(np.linalg.norm(grid, axis=2, keepdims=True), 1e-12)
+    stride = width / gw
+    return FeatureMap(grid.astype(np.float32), float(stride), float(stride / 2 - 0.5))
 
 
 def cosine_scores(features: np.ndarray, query: np.ndarray) -> np.ndarray:

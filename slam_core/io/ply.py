@@ -83,17 +83,12 @@ def read_ply(path) -> np.ndarray:
         if any(p[0] == "list" for p in vert["props"]):
             raise FormatError(f"{path}: list properties in the vertex element are not supported")
         n = vert["count"]
-        if fmt == "binary_little_endian":
-            dtype = np.dtype([(name, "<" + t) for name, t in vert["props"]])
+        if fmt in ("binary_little_endian", "binary_big_endian"):
+            order = "<" if fmt == "binary_little_endian" else ">"
+            dtype = np.dtype([(name, order + t) for name, t in vert["props"]])
             raw = f.read(n * dtype.itemsize)
             if len(raw) < n * dtype.itemsize:
                 raise FormatError(f"{path}: truncated PLY ({len(raw)} of {n * dtype.itemsize} vertex bytes)")
-            data = np.frombuffer(raw, dtype=dtype, count=n)
-        elif fmt == "binary_big_endian":
-            dtype = np.dtype([(name, ">" + t) for name, t in vert["props"]])
-            raw = f.read(n * dtype.itemsize)
-            if len(raw) < n * dtype.itemsize:
-                raise FormatError(f"{path}: truncated PLY")
             data = np.frombuffer(raw, dtype=dtype, count=n)
         elif fmt == "ascii":
             dtype = np.dtype([(name, t) for name, t in vert["props"]])
