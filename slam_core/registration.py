@@ -93,9 +93,12 @@ def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.n
 
     _check(src, tgt)
     reg = o3d.pipelines.registration
-    r = reg.registration_icp(src.to_o3d(), tgt.to_o3d(), max_dist, np.eye(4) if init is None else init,
-                             reg.TransformationEstimationPointToPlane(),
-                             reg.ICPConvergenceCriteria(1e-6, 1e-6, iterations))
+    try:
+        r = reg.registration_icp(src.to_o3d(), tgt.to_o3d(), max_dist, np.eye(4) if init is None else init,
+                                 reg.TransformationEstimationPointToPlane(),
+                                 reg.ICPConvergenceCriteria(1e-6, 1e-6, iterations))
+    except RuntimeError as e:
+        raise RegistrationError(f"ICP failed: no overlap ({str(e).splitlines()[0][:80]})") from None
     return RegistrationResult(np.asarray(r.transformation), float(r.fitness), float(r.inlier_rmse))
 
 
@@ -115,8 +118,11 @@ def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: n
             continue
         for pc in (s, t):
             pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-        result = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
-            lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, it))
+        try:
+            result = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
+                lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, it))
+        except RuntimeError as e:  # open3d: "No correspondences found" when the clouds do not overlap
+            raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap ({str(e).splitlines()[0][:80]})") from None
         T = np.asarray(result.transformation)
     if result is None:
         raise RegistrationError("too few points left after voxel downsampling for coloured ICP")

@@ -1,0 +1,261 @@
+"""The MonoEM-GS map operations: k-means initialisation, the E-step / online M-step, and the
+rasterization refinement. Definitions: docs/monoem.md."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from slam_core.gaussians import GaussianMap
+from slam_core.geometry.rotations import quat_wxyz_from_matrix
+from slam_core.slam.points import Observation
+
+CHI2_3_99 = 11.34
+
+
+def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Lloyd's k-means in torch (chunked distances). Returns (centres [k, 3], labels [N])."""
+    X = torch.from_numpy(np.ascontiguousarray(points, np.float32))
+    g = torch.Generator().manual_seed(seed)
+    k = max(1, min(k, len(X)))
+    C = X[torch.randperm(len(X), generator=g)[:k]].clone()
+    labels = torch.zeros(len(X), dtype=torch.long)
+    for _ in range(iters):
+        for s in range(0, len(X), 65536):
+            labels[s:s + 65536] = torch.cdist(X[s:s + 65536], C).argmin(1)
+        sums = torch.zeros_like(C).index_add_(0, labels, X)
+        cnt = torch.bincount(labels, minlength=k).float()
+        empty = cnt == 0
+        C = torch.where(empty[:, None], C, sums / cnt.clamp(min=1)[:, None])
+    return C.numpy().astype(np.float64), labels.numpy()
+
+
+def _cov_to_scale_rot(S: np.ndarray, min_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Covariances [N, 3, 3] -> scales [N, 3] (std devs) and quaternions [N, 4] (w first)."""
+    w, V = np.linalg.eigh(S)
+    w = np.maximum(w, min_scale**2)
+    det = np.linalg.det(V)
+    V[det < 0, :, 0] *= -1  # a proper rotation
+    return np.sqrt(w), quat_wxyz_from_matrix(V)
+
+
+def _feature_pick(feats_members: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The member feature closest (cosine) to the weighted average of the members' features."""
+    avg = (weights[:, None] * feats_members).sum(0)
+    avg /= max(np.linalg.norm(avg), 1e-12)
+    return feats_members[int(np.argmax(feats_members @ avg))]
+
+
+def gaussians_from_clusters(obs: Observation, labels: np.ndarray, centres: np.ndarray, min_scale: float,
+                            kf: int) -> GaussianMap:
+    """One Gaussian per non-empty cluster: mean, covariance, colour, normal, feature of its points."""
+    k = len(centres)
+    out = {"means": [], "cov": [], "colors": [], "normals": [], "feats": [], "count": []}
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(k + 1))
+    for j in range(k):
+        idx = order[bounds[j]:bounds[j + 1]]
+        if len(idx) < 3:
+            continue
+        P = obs.pts[idx]
+        mu = P.mean(0)
+        D = P - mu
+        S = D.T @ D / len(idx) + np.eye(3) * min_scale**2
+        # Mahalanobis kernel weights of the members for the feature rule
+        Si = np.linalg.inv(S)
+        wk = np.exp(-0.5 * np.einsum("ni,ij,nj->n", D, Si, D))
+        n = obs.normals[idx].mean(0)
+        out["means"].append(mu)
+        out["cov"].append(S)
+        out["colors"].append(obs.colors[idx].mean(0))
+        out["normals"].append(n / max(np.linalg.norm(n), 1e-12))
+        out["count"].append(len(idx))
+        if obs.feats is not None:
+            out["feats"].append(_feature_pick(obs.feats[idx], wk))
+    if not out["means"]:
+        return None
+    scales, quats = _cov_to_scale_rot(np.array(out["cov"]), min_scale)
+    gm = GaussianMap.create(
+        torch.tensor(np.array(out["means"]), dtype=torch.float32), scales=torch.tensor(scales, dtype=torch.float32),
+        rotations=torch.tensor(quats, dtype=torch.float32), colors=torch.tensor(np.array(out["colors"]), dtype=torch.float32),
+        opacities=torch.full((len(out["means"]),), 0.95), normals=torch.tensor(np.array(out["normals"]), dtype=torch.float32),
+        features=torch.tensor(np.array(out["feats"]), dtype=torch.float32) if out["feats"] else None, kf_birth=kf)
+    gm.weight += torch.tensor(out["count"], dtype=torch.float32)
+    gm.n_obs += 1
+    return gm
+
+
+def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.ndarray, dict]:
+    """One E-step and online M-step of the observation (world frame) against the map.
+
+    Returns the updated map, a mask of the points no Gaussian explains (candidates for new Gaussians),
+    and statistics.
+    """
+    n = len(obs)
+    if n == 0 or len(gm) == 0:
+        return gm, np.ones(n, bool), {"fused": 0}
+    mu = gm.means.double().numpy()
+    S = gm.covariances().double().numpy()
+    nrm = gm.normals.double().numpy()
+    k = min(cfg.em_knn, len(gm))
+    _, nn = cKDTree(mu).query(obs.pts, k=k)
+    nn = nn.reshape(n, k)
+    z = obs.z if obs.z is not None else np.ones(n)
+    sig2 = (cfg.point_sigma_rel * z) ** 2 + cfg.min_scale**2  # measurement noise grows with depth
+    Sj = S[nn] + sig2[:, None, None, None] * np.eye(3)
+    d = obs.pts[:, None, :] - mu[nn]
+    d2 = np.einsum("nki,nki->nk", d, np.linalg.solve(Sj, d[..., None])[..., 0])
+    ncos = np.einsum("ni,nki->nk", obs.normals, nrm[nn])
+    gate = (d2 < cfg.gate_chi2) & (ncos > np.cos(np.radians(cfg.gate_normal_deg)))
+    score = -0.5 * d2 + cfg.w_normal * ncos
+    if obs.feats is not None and gm.features is not None:
+        fj = gm.features.numpy()[nn]
+        score = score + cfg.w_feature * np.einsum("nd,nkd->nk", obs.feats, fj)
+    score = np.where(gate, score, -np.inf)
+    best = score.max(1)
+    has = np.isfinite(best)
+    r = np.zeros_like(score)
+    r[has] = np.exp(score[has] - best[has, None])
+    r[has] /= r[has].sum(1, keepdims=True)
+    # quality: how well the best candidate explains the point (1 at the mean, exp(-d2/2) falling)
+    q = np.where(has, np.exp(-0.5 * np.where(gate, d2, np.inf).min(1)), 0.0)
+    fuse = has & (q >= cfg.min_quality)
+    unexplained = ~has
+    w = r[fuse] * obs.conf[fuse, None]
+    idx = nn[fuse].ravel()
+    wf = w.ravel()
+    m = len(gm)
+    R = np.bincount(idx, wf, minlength=m)
+    touched = R > 1e-9
+    if not touched.any():
+        return gm, unexplained, {"fused": 0}
+    X = np.repeat(obs.pts[fuse], k, axis=0)
+    sx = np.stack([np.bincount(idx, wf * X[:, c], minlength=m) for c in range(3)], 1)
+    xbar = sx[touched] / R[touched, None]
+    Dx = X - mu[idx]
+    # scatter of the assigned points around the current mean (tangential isotropy comes from it)
+    outer = np.einsum("ni,nj->nij", Dx * wf[:, None], Dx)
+    Sx = np.zeros((m, 3, 3))
+    np.add.at(Sx, idx, outer)
+    Sx = Sx[touched] / R[touched, None, None]
+    n_t = nrm[touched]
+    # isotropy: ratio of the two tangential eigenvalues of the support (1 = evenly spread around the mean)
+    Pt = np.eye(3) - n_t[:, :, None] * n_t[:, None, :]
+    St = Pt @ Sx @ Pt
+    ev = np.linalg.eigvalsh(St)[:, 1:]  # the two non-zero (tangential) eigenvalues
+    iso = np.clip(ev[:, 0] / np.maximum(ev[:, 1], 1e-12), 0, 1)
+    Nj = gm.weight.double().numpy()[touched]
+    eta = np.clip(iso * R[touched] / (Nj + R[touched]), cfg.eta_min, cfg.eta_max)
+    new_mu = (1 - eta)[:, None] * mu[touched] + eta[:, None] * xbar
+    Dn = xbar - mu[touched]
+    Sc = Sx - np.einsum("ni,nj->nij", Dn, Dn)  # scatter around xbar
+    new_S = (1 - eta)[:, None, None] * S[touched] + eta[:, None, None] * (Sc + cfg.min_scale**2 * np.eye(3))
+    cx = np.stack([np.bincount(idx, wf * np.repeat(obs.colors[fuse][:, c], k), minlength=m) for c in range(3)], 1)
+    nx = np.stack([np.bincount(idx, wf * np.repeat(obs.normals[fuse][:, c], k), minlength=m) for c in range(3)], 1)
+    cbar = cx[touched] / R[touched, None]
+    nbar = nx[touched] / R[touched, None]
+    col = gm.colors.double().numpy()
+    new_c = (1 - eta)[:, None] * col[touched] + eta[:, None] * cbar
+    new_n = (1 - eta)[:, None] * nrm[touched] + eta[:, None] * nbar
+    new_n /= np.maximum(np.linalg.norm(new_n, axis=1, keepdims=True), 1e-12)
+    scales, quats = _cov_to_scale_rot(new_S, cfg.min_scale)
+    t = torch.from_numpy(np.nonzero(touched)[0])
+    gm.means[t] = torch.tensor(new_mu, dtype=gm.means.dtype)
+    gm.scales[t] = torch.tensor(scales, dtype=gm.scales.dtype)
+    gm.rotations[t] = torch.tensor(quats, dtype=gm.rotations.dtype)
+    gm.colors[t] = torch.tensor(np.clip(new_c, 0, 1), dtype=gm.colors.dtype)
+    gm.normals[t] = torch.tensor(new_n, dtype=gm.normals.dtype)
+    gm.weight[t] += torch.tensor(R[touched], dtype=gm.weight.dtype)
+    gm.n_obs[t] += 1
+    return gm, unexplained, {"fused": int(fuse.sum()), "unexplained": int(unexplained.sum()),
+                             "suppressed": int((has & ~fuse).sum()), "updated": int(touched.sum()),
+                             "mean_eta": float(eta.mean())}
+
+
+def voxel_clusters(pts: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Labels grouping points by voxel, and the voxel centroids."""
+    keys = np.floor(pts / voxel).astype(np.int64)
+    _, labels = np.unique(keys, axis=0, return_inverse=True)
+    labels = labels.ravel()
+    k = labels.max() + 1 if len(labels) else 0
+    cnt = np.bincount(labels, minlength=k)
+    cen = np.stack([np.bincount(labels, pts[:, c], minlength=k) for c in range(3)], 1) / np.maximum(cnt, 1)[:, None]
+    return labels, cen
+
+
+def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, camera, T_world_cam: np.ndarray,
+                  cfg, kf: int) -> tuple[GaussianMap, dict]:
+    """Image-space step for the points EM left unexplained: render the map from the current pose;
+    where the map has no opacity the points make new Gaussians (voxel clusters); where it has, each
+    point merges into up to k of the pixel's top contributors that pass a 2D Mahalanobis test and
+    depth ordering, with a confidence weight; points failing both become new Gaussians too."""
+    cand = obs.select(unexplained)
+    stats = {"new": 0, "merged": 0}
+    if len(cand) == 0:
+        return gm, stats
+    T = torch.from_numpy(T_world_cam).float()
+    if len(gm):
+        out = gm.render(camera, T, topk=cfg.merge_k)
+        u = np.clip(np.round(cand.uv[:, 0]).astype(int), 0, camera.width - 1)
+        v = np.clip(np.round(cand.uv[:, 1]).astype(int), 0, camera.height - 1)
+        alpha = out.alpha.numpy()[v, u]
+        covered = alpha >= cfg.coverage_alpha
+        merged = np.zeros(len(cand), bool)
+        if covered.any():
+            ids = out.topk_ids.numpy()[v[covered], u[covered]]          # [M, k]
+            m2d = out.projected.means2d.detach().numpy()
+            con = out.projected.conics.detach().numpy()
+            zg = out.projected.depths.detach().numpy()
+            uv = cand.uv[covered]
+            zp = cand.z[covered] if cand.z is not None else np.linalg.norm(cand.pts[covered] - T_world_cam[:3, 3], axis=1)
+            ok = ids >= 0
+            safe = np.where(ok, ids, 0)
+            du = uv[:, None, 0] - m2d[safe, 0]
+            dv = uv[:, None, 1] - m2d[safe, 1]
+            d2 = con[safe, 0] * du * du + 2 * con[safe, 1] * du * dv + con[safe, 2] * dv * dv
+            dz = np.abs(zp[:, None] - zg[safe])
+            passed = ok & (d2 < cfg.merge_chi2_2d) & (dz < cfg.merge_depth_rel * zp[:, None] + cfg.min_scale)
+            rows = np.nonzero(passed.any(1))[0]
+            if len(rows):
+                cov_idx = np.nonzero(covered)[0]
+                P = cand.pts[cov_idx[rows]]
+                conf = cand.conf[cov_idx[rows]]
+                g_ids = np.where(passed[rows], ids[rows], -1)
+                mu = gm.means.double().numpy()
+                col = gm.colors.double().numpy()
+                Wn = gm.weight.double().numpy()
+                acc_w = np.zeros(len(gm))
+                acc_x = np.zeros((len(gm), 3))
+                acc_c = np.zeros((len(gm), 3))
+                for c in range(g_ids.shape[1]):
+                    sel = g_ids[:, c] >= 0
+                    gi = g_ids[sel, c]
+                    np.add.at(acc_w, gi, conf[sel])
+                    np.add.at(acc_x, gi, conf[sel, None] * P[sel])
+                    np.add.at(acc_c, gi, conf[sel, None] * cand.colors[cov_idx[rows]][sel])
+                t = acc_w > 0
+                eta = np.clip(acc_w[t] / (Wn[t] + acc_w[t]), cfg.eta_min, cfg.eta_max)
+                mu[t] = (1 - eta)[:, None] * mu[t] + eta[:, None] * (acc_x[t] / acc_w[t, None])
+                col[t] = (1 - eta)[:, None] * col[t] + eta[:, None] * (acc_c[t] / acc_w[t, None])
+                ti = torch.from_numpy(np.nonzero(t)[0])
+                gm.means[ti] = torch.tensor(mu[t], dtype=gm.means.dtype)
+                gm.colors[ti] = torch.tensor(np.clip(col[t], 0, 1), dtype=gm.colors.dtype)
+                gm.weight[ti] += torch.tensor(acc_w[t], dtype=gm.weight.dtype)
+                merged[cov_idx[rows]] = True
+                stats["merged"] = int(len(rows))
+        new_mask = ~merged
+    else:
+        new_mask = np.ones(len(cand), bool)
+    newp = cand.select(new_mask)
+    if len(newp) >= 3:
+        labels, cen = voxel_clusters(newp.pts, cfg.new_voxel)
+        add = gaussians_from_clusters(newp, labels, cen, cfg.min_scale, kf)
+        if add is not None:
+            if gm.features is None and add.features is not None:
+                add.features = None
+            if gm.features is not None and add.features is None:
+                raise ValueError("map has features, new points have none")
+            gm = gm.concat(add) if len(gm) else add
+            stats["new"] = len(add)
+    return gm, stats

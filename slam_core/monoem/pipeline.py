@@ -1,0 +1,263 @@
+"""MonoEM-GS (Kruzhkov et al. 2026): a Gaussian-mixture map fused by EM from a geometric
+foundation model's dense predictions, localised by ICP + coloured ICP. docs/monoem.md."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slam_core.gaussians import GaussianMap
+from slam_core.geometry.lie import umeyama
+from slam_core.monoem import gmm
+from slam_core.monoem.config import MonoEMConfig
+from slam_core.registration import PointSet, RegistrationError, colored_icp
+from slam_core.slam.points import observe
+
+
+@dataclass
+class FrameResult:
+    index: int
+    T_world_cam: np.ndarray
+    status: str            # "init", "tracked", "lost", "relocalized"
+    fused: bool
+    fitness: float = float("nan")
+    stats: dict = field(default_factory=dict)
+
+
+def _sim3(R, t, s):
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = s * R, t
+    return T
+
+
+def _robust_sim3(src, dst, iters=3):
+    """Umeyama Sim(3) on pixel-aligned point pairs with trimming of the worst 20% (flying pixels)."""
+    keep = np.ones(len(src), bool)
+    for _ in range(iters):
+        R, t, s = umeyama(src[keep], dst[keep], with_scale=True)
+        r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
+        keep = r <= np.percentile(r, 80)
+    return R, t, s
+
+
+def _map_samples(gm: GaussianMap, lo, hi) -> PointSet:
+    """Dense points of the local submap: each Gaussian's mean and 8 points at 1 sigma along its two
+    largest axes (the surface it spans), with its colour and normal."""
+    sub, _ = gm.submap_bbox(lo, hi)
+    if len(sub) == 0:
+        return PointSet(np.zeros((0, 3)))
+    from slam_core.raster.project import quat_to_rotmat
+
+    R = quat_to_rotmat(sub.rotations).double().numpy()
+    s = sub.scales.double().numpy()
+    order = np.argsort(-s, axis=1)
+    a1 = np.take_along_axis(R, order[:, None, :1], 2)[..., 0] * np.take_along_axis(s, order[:, :1], 1)
+    a2 = np.take_along_axis(R, order[:, None, 1:2], 2)[..., 0] * np.take_along_axis(s, order[:, 1:2], 1)
+    mu = sub.means.double().numpy()
+    offs = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (0.7, 0.7), (-0.7, 0.7), (0.7, -0.7), (-0.7, -0.7)]
+    P = np.concatenate([mu + a * a1 + b * a2 for a, b in offs])
+    C = np.tile(sub.colors.double().numpy(), (len(offs), 1))
+    N = np.tile(sub.normals.double().numpy(), (len(offs), 1))
+    return PointSet(P, N, C)
+
+
+class MonoEMGS:
+    """``mode``: "full" (the method), "naive" (the prior's points with the prior's poses, voxel-
+    downsampled: raw feed-forward fusion), "icp-append" (our poses, points appended without EM)."""
+
+    def __init__(self, cfg: MonoEMConfig, camera, prior, features=None, mode: str = "full"):
+        if mode not in ("full", "naive", "icp-append"):
+            raise ValueError(f"unknown MonoEM-GS mode {mode!r}")
+        self.cfg, self.camera, self.prior, self.features, self.mode = cfg, camera, prior, features, mode
+        self._cloud: list = []
+        self.map: GaussianMap | None = None
+        self.anchor = None
+        self.buffer: deque = deque(maxlen=cfg.buffer_size)
+        self.world_pts: dict[int, np.ndarray] = {}   # per buffered frame: its prediction in the world, [H, W, 3]
+        self.poses: dict[int, np.ndarray] = {}
+        self.results: list[FrameResult] = []
+        self.timings: dict[str, float] = {}
+        self.n_frames = 0
+
+    # ---------------------------------------------------------------- helpers
+    def _tick(self, name, t0):
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+        return time.perf_counter()
+
+    def _obs(self, pred, frame):
+        feats = self.features(frame) if self.features is not None else None
+        return observe(pred, frame.rgb, self.cfg.point_stride, self.cfg.min_conf, self.cfg.max_depth, feats)
+
+    # ---------------------------------------------------------------- initialisation
+    def initialize(self, frames) -> list[FrameResult]:
+        t0 = time.perf_counter()
+        self.anchor = frames[0]
+        batch = self.prior.predict(frames)
+        t0 = self._tick("prior", t0)
+        obs_all = []
+        out = []
+        for f, p in zip(frames, batch.frames):
+            T = p.T_anchor_cam if p.T_anchor_cam is not None else np.eye(4)
+            T = T.copy()
+            self.poses[f.index] = T
+            self.world_pts[f.index] = p.pts_cam.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+            obs_all.append(self._obs(p, f).transformed(T))
+            self.buffer.append(f)
+            out.append(FrameResult(f.index, T, "init", True))
+        from slam_core.slam.points import Observation
+
+        cat = lambda name: None if getattr(obs_all[0], name) is None else np.concatenate([getattr(o, name) for o in obs_all])  # noqa: E731
+        obs = Observation(*(cat(n) for n in ("pts", "normals", "colors", "conf", "uv", "feats", "z")))
+        k = max(1, len(obs) // self.cfg.points_per_gaussian)
+        centres, labels = gmm.kmeans(obs.pts, k, seed=self.cfg.seed)
+        self.map = gmm.gaussians_from_clusters(obs, labels, centres, self.cfg.min_scale, kf=frames[-1].index)
+        self._tick("init_map", t0)
+        self.results += out
+        self.n_frames += len(frames)
+        return out
+
+    # ---------------------------------------------------------------- per frame
+    def step(self, frame) -> FrameResult:
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        last = self.buffer[-1]
+        batch_frames = [self.anchor, *self.buffer, frame]
+        try:
+            batch = self.prior.predict(batch_frames)
+        except Exception as e:  # an empty / broken prediction: lost, never a crash
+            return self._lost(frame, f"prior failed: {e}")
+        t0 = self._tick("prior", t0)
+        pb, pc = batch.frames[-2], batch.frames[-1]
+        if self.mode == "naive":
+            return self._naive(frame, pc)
+        # coarse: this batch's prediction of the last buffered frame against the same frame's
+        # prediction already placed in the world (same pixels: a robust Sim(3) on pixel pairs)
+        Wb = self.world_pts[last.index]
+        src = pb.pts_cam.reshape(-1, 3)
+        ok = (pb.conf.ravel() >= cfg.min_conf) & np.isfinite(Wb).all(1) & (src[:, 2] > 0)
+        if ok.sum() < 100:
+            return self._lost(frame, "too few confident pixels in the prediction")
+        R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3])
+        S_w_b = _sim3(R, t, s)
+        T_b_c = (np.linalg.inv(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
+            else np.linalg.inv(self.poses[last.index]) @ self._const_velocity(frame)
+        S_w_c = S_w_b @ T_b_c  # scale s included: this batch's geometry in world units
+        t0 = self._tick("coarse_align", t0)
+        obs_c = self._obs(pc, frame)
+        if len(obs_c) < 50:
+            return self._lost(frame, "empty prediction after filtering")
+        world = obs_c.transformed(S_w_c)
+        # fine: coloured ICP of the current points against the local submap
+        lo, hi = world.pts.min(0) - cfg.submap_margin, world.pts.max(0) + cfg.submap_margin
+        target = _map_samples(self.map, lo, hi)
+        status = "tracked"
+        fitness = 0.0
+        D = np.eye(4)
+        if len(target) >= 50:
+            try:
+                r = colored_icp(PointSet(world.pts, world.normals, world.colors), target, voxels=cfg.icp_voxels)
+                D, fitness = r.T_target_source, r.fitness
+            except RegistrationError:
+                fitness = 0.0
+        if fitness < cfg.min_fitness:  # relocalise against the whole map
+            big = _map_samples(self.map, self.map.means.min(0).values.numpy() - 1, self.map.means.max(0).values.numpy() + 1)
+            try:
+                r = colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04))
+                D, fitness = r.T_target_source, r.fitness
+                status = "relocalized"
+            except RegistrationError:
+                fitness = 0.0
+            if fitness < cfg.min_fitness:
+                return self._lost(frame, f"coloured ICP fitness {fitness:.2f} < {cfg.min_fitness}", S_w_c)
+        t0 = self._tick("fine_icp", t0)
+        S_final = D @ S_w_c
+        scale = float(np.cbrt(np.linalg.det(S_final[:3, :3])))
+        T = S_final.copy()
+        T[:3, :3] /= scale  # the camera pose (a rigid transform); the prediction's scale stays in `scale`
+        world = obs_c.transformed(S_final)
+        world.z = obs_c.z * scale
+        self.poses[frame.index] = T
+        self.world_pts[frame.index] = pc.pts_cam.reshape(-1, 3) @ S_final[:3, :3].T + S_final[:3, 3]
+        fuse = (self.n_frames % cfg.map_every) == 0
+        stats = {"scale": scale}
+        if fuse and self.mode == "icp-append":
+            self._cloud.append(world)
+        elif fuse:
+            self.map, unexplained, em = gmm.em_step(self.map, world, cfg)
+            t0 = self._tick("em", t0)
+            self.map, rs = gmm.raster_refine(self.map, world, unexplained, self.camera, T, cfg, kf=frame.index)
+            self._tick("raster", t0)
+            stats.update(em)
+            stats.update(rs)
+        self._push(frame)
+        res = FrameResult(frame.index, T, status, fuse, fitness, stats)
+        self.results.append(res)
+        self.n_frames += 1
+        return res
+
+    def _naive(self, frame, pc) -> FrameResult:
+        T = pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity(frame)
+        T = T.copy()
+        sc = float(np.cbrt(np.linalg.det(T[:3, :3])))
+        T[:3, :3] /= sc
+        self.poses[frame.index] = T
+        fuse = (self.n_frames % self.cfg.map_every) == 0
+        if fuse:
+            self._cloud.append(self._obs(pc, frame).transformed(pc.T_anchor_cam))
+        self._push(frame)
+        self.world_pts[frame.index] = pc.pts_cam.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+        res = FrameResult(frame.index, T, "prior-pose", fuse)
+        self.results.append(res)
+        self.n_frames += 1
+        return res
+
+    def finalize(self, voxel: float = 0.01) -> GaussianMap:
+        """The baselines' maps: every appended point, voxel-downsampled, as small isotropic Gaussians
+        (the initial map's Gaussians are kept)."""
+        if self.mode == "full" or not self._cloud:
+            return self.map
+        import torch
+
+        P = np.concatenate([o.pts for o in self._cloud])
+        C = np.concatenate([o.colors for o in self._cloud])
+        N = np.concatenate([o.normals for o in self._cloud])
+        ps = PointSet(P, N, C).voxel_downsample(voxel)
+        n = len(ps)
+        add = GaussianMap.create(torch.tensor(ps.points, dtype=torch.float32), scales=torch.full((n, 3), voxel / 2),
+                                 colors=torch.tensor(ps.colors, dtype=torch.float32), opacities=torch.full((n,), 0.9),
+                                 normals=torch.nn.functional.normalize(torch.tensor(ps.normals, dtype=torch.float32), dim=1))
+        base = self.map
+        if base.features is not None:
+            base = GaussianMap(**{**base.__dict__, "features": None})
+        self.map = base.concat(add)
+        return self.map
+
+    def _push(self, frame):
+        if (self.n_frames % self.cfg.input_stride) == 0 or len(self.buffer) < self.cfg.buffer_size:
+            self.buffer.append(frame)
+        else:  # keep the newest tracked frame as the overlap frame of the next batch
+            self.buffer[-1] = frame
+        keep = {f.index for f in self.buffer}
+        for i in [i for i in self.world_pts if i not in keep]:
+            del self.world_pts[i]
+
+    def _const_velocity(self, frame):
+        idx = sorted(self.poses)
+        if len(idx) < 2:
+            return self.poses[idx[-1]]
+        a, b = self.poses[idx[-2]], self.poses[idx[-1]]
+        return b @ (np.linalg.inv(a) @ b)
+
+    def _lost(self, frame, why, guess=None) -> FrameResult:
+        T = self._const_velocity(frame) if guess is None else guess.copy()
+        if guess is not None:
+            sc = float(np.cbrt(np.linalg.det(T[:3, :3])))
+            T[:3, :3] /= sc
+        self.poses[frame.index] = T
+        res = FrameResult(frame.index, T, "lost", False, stats={"reason": why})
+        self.results.append(res)
+        self.n_frames += 1
+        return res

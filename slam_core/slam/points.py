@@ -1,0 +1,63 @@
+"""From a prior's prediction to observation points: subsample, confidence filter, normals, colours."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Observation:
+    pts: np.ndarray      # [M, 3] camera frame
+    normals: np.ndarray  # [M, 3] camera frame, facing the camera
+    colors: np.ndarray   # [M, 3] in [0, 1]
+    conf: np.ndarray     # [M]
+    uv: np.ndarray       # [M, 2] pixels
+    feats: np.ndarray | None = None  # [M, D]
+    z: np.ndarray | None = None      # [M] depth in the observing camera (for depth-dependent noise)
+
+    def __len__(self):
+        return len(self.pts)
+
+    def transformed(self, T: np.ndarray, scale: float = 1.0) -> "Observation":
+        R, t = T[:3, :3], T[:3, 3]
+        return Observation(scale * self.pts @ R.T + t, self.normals @ R.T, self.colors, self.conf, self.uv, self.feats,
+                           None if self.z is None else self.z * scale)
+
+    def select(self, mask) -> "Observation":
+        f = lambda a: None if a is None else a[mask]  # noqa: E731
+        return Observation(self.pts[mask], self.normals[mask], self.colors[mask], self.conf[mask], self.uv[mask],
+                           f(self.feats), f(self.z))
+
+
+def pointmap_normals(pts: np.ndarray) -> np.ndarray:
+    """Normals of a pointmap [H, W, 3] from central differences, oriented towards the camera."""
+    dx = np.zeros_like(pts)
+    dy = np.zeros_like(pts)
+    dx[:, 1:-1] = pts[:, 2:] - pts[:, :-2]
+    dy[1:-1] = pts[2:] - pts[:-2]
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = n / np.maximum(norm, 1e-12)
+    flip = np.sum(n * pts, -1) > 0  # camera at the origin: normals point back at it
+    n[flip] *= -1
+    n[norm[..., 0] < 1e-12] = 0
+    return n
+
+
+def observe(pred, rgb: np.ndarray, stride: int, min_conf: float, max_depth: float = 0.0, features=None) -> Observation:
+    """Observation points of one predicted frame (``pred``: a PriorFrame)."""
+    n = pointmap_normals(pred.pts_cam.astype(np.float64))
+    s = max(1, stride)
+    sl = (slice(s // 2, None, s), slice(s // 2, None, s))
+    P, N, C, Q = pred.pts_cam[sl].reshape(-1, 3), n[sl].reshape(-1, 3), rgb[sl].reshape(-1, 3), pred.conf[sl].ravel()
+    h, w = pred.depth.shape
+    v, u = np.mgrid[s // 2:h:s, s // 2:w:s]
+    uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
+    keep = (Q >= min_conf) & (P[:, 2] > 0) & (np.linalg.norm(N, axis=1) > 0.5)
+    if max_depth > 0:
+        keep &= P[:, 2] <= max_depth
+    feats = features.sample(uv[keep]) if features is not None else None
+    Pk = P[keep].astype(np.float64)
+    return Observation(Pk, N[keep], C[keep].astype(np.float64) / 255.0, Q[keep], uv[keep], feats, Pk[:, 2].copy())
