@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 import numpy as np
@@ -51,7 +52,94 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--data", required=True, help="the sequence the run was made on")
     v.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
     v.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    r = sub.add_parser("run", help="run a SLAM system over a sequence into a run folder")
+    r.add_argument("system", choices=["monoem"], help="monoem (MonoEM-GS); s3po comes with its issue")
+    r.add_argument("--data", required=True, help="sequence folder")
+    r.add_argument("--out", required=True, help="run folder")
+    r.add_argument("--prior", default="auto", help="auto | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
+    r.add_argument("--features", default="auto", help="auto | labels | dinov3 | none")
+    r.add_argument("--baseline", action="append", choices=["naive", "icp-append"], default=None,
+                   help="also run a baseline (repeatable), evaluated side by side")
+    r.add_argument("--frames", type=int, default=0, help="only the first N frames")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    r.add_argument("--json", action="store_true")
+    r.add_argument("--quiet", action="store_true")
+    q = sub.add_parser("query", help="score a run's Gaussians against a text query")
+    q.add_argument("--run", required=True)
+    q.add_argument("text", nargs="?", default=None)
+    q.add_argument("--threshold", type=float, default=0.5)
+    q.add_argument("--classes", default=None, help="comma-separated names: assign each Gaussian its best class")
+    q.add_argument("--json", action="store_true")
     return p
+
+
+def _parse_sets(items):
+    out = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        if not sep:
+            raise BlendslamError(f"--set takes KEY=VALUE, got {it!r}")
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
+def _run(a) -> int:
+    from slam_core.monoem.config import MonoEMConfig
+    from slam_core.monoem.run import run_monoem
+
+    cfg = MonoEMConfig.from_overrides({"prior": a.prior, "features": a.features, "max_frames": a.frames,
+                                       "seed": a.seed, **_parse_sets(a.set)})
+    table = {"MonoEM-GS": run_monoem(a.data, a.out, cfg, progress=not a.quiet)}
+    for b in a.baseline or []:
+        from dataclasses import replace
+        from pathlib import Path
+
+        table[b] = run_monoem(a.data, Path(a.out) / "baselines" / b, replace(cfg), baseline=b, progress=not a.quiet)
+    keys = ["ate_rmse_m", "scale_error", "accuracy_m", "completion_m", "f1_5cm", "f1_20cm", "normal_consistency",
+            "psnr", "ssim", "miou", "gaussians", "lost", "ms_per_frame"]
+    keys = [k for k in keys if any(k in r for r in table.values())]
+    print(f"{'':<12}" + "".join(f"{k[:12]:>13}" for k in keys))
+    for name, r in table.items():
+        print(f"{name:<12}" + "".join(f"{r.get(k, float('nan')):>13.4f}" for k in keys))
+    if a.json:
+        print(json.dumps({name: {k: v for k, v in r.items() if k != "plots"} for name, r in table.items()}))
+    return 0
+
+
+def _query(a) -> int:
+    from pathlib import Path
+
+    from slam_core.monoem.query import assign_classes, load_features, score, text_encoder_for
+
+    gm, F = load_features(a.run)
+    enc = text_encoder_for(a.run)
+    out = Path(a.run) / "query"
+    out.mkdir(exist_ok=True)
+    if a.classes:
+        names = [n.strip() for n in a.classes.split(",") if n.strip()]
+        best, sim = assign_classes(F, enc, names)
+        counts = {n: int((best == i).sum()) for i, n in enumerate(names)}
+        np.save(out / "classes.npy", best)
+        (out / "classes.json").write_text(json.dumps({"names": names, "counts": counts}, indent=2))
+        for n, c in counts.items():
+            print(f"  {n:<20} {c:>7} Gaussians")
+        result = {"classes": names, "counts": counts}
+    elif a.text:
+        s = score(F, enc.encode([a.text])[0])
+        hit = s >= a.threshold
+        np.save(out / "scores.npy", s)
+        print(f"'{a.text}': {int(hit.sum())} of {len(s)} Gaussians at cosine >= {a.threshold} (max {s.max():.3f})")
+        result = {"query": a.text, "threshold": a.threshold, "matches": int(hit.sum()), "gaussians": len(s),
+                  "max_score": float(s.max()), "centroid": gm.means.numpy()[hit].mean(0).tolist() if hit.any() else None}
+    else:
+        raise BlendslamError("give a text query or --classes")
+    if a.json:
+        print(json.dumps(result))
+    return 0
 
 
 def _eval_run(a) -> int:
@@ -117,6 +205,10 @@ def main(argv=None) -> int:
             from blendslam.demo import run_demo
 
             return run_demo(a.out, frames=a.frames, resolution=a.resolution, seed=a.seed)
+        if a.command == "run":
+            return _run(a)
+        if a.command == "query":
+            return _query(a)
         if a.command == "eval":
             return _eval_run(a)
         if a.command == "export-prior":

@@ -64,6 +64,15 @@ def run_monoem(data, out, cfg: MonoEMConfig, baseline: str | None = None, progre
         bar.update()
     slam.finalize()
     wall = time.perf_counter() - t_start
+    if features is not None and slam.map.features is not None and hasattr(seq, "class_names"):
+        # per-Gaussian classes by querying the scene's class names through the same text encoder
+        import torch
+
+        from slam_core.monoem.query import assign_classes
+
+        ids = [c for c, nm in sorted(seq.class_names.items()) if nm not in ("void", "sky")]
+        best, _ = assign_classes(slam.map.features.numpy(), features.text, [seq.class_names[c] for c in ids])
+        slam.map.class_ids = torch.tensor(np.array(ids)[best], dtype=torch.int64)
     results = sorted(slam.results, key=lambda r: r.index)
     stamps = seq.timestamps()
     write_tum(out / "trajectory.txt", stamps[[r.index for r in results]], np.stack([r.T_world_cam for r in results]))

@@ -1,0 +1,110 @@
+"""MonoEM-GS: the EM step on known geometry, initialisation, a short end-to-end run, tracking loss."""
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from slam_core.gaussians import GaussianMap
+from slam_core.monoem import gmm
+from slam_core.monoem.config import MonoEMConfig
+from slam_core.monoem.run import run_monoem
+from slam_core.slam.points import Observation
+from tests.conftest import run_cli
+
+
+def plane_obs(n=4000, z=0.0, seed=0, normal=(0, 0, 1.0)):
+    rng = np.random.default_rng(seed)
+    P = np.c_[rng.uniform(-1, 1, (n, 2)), np.full(n, z)]
+    N = np.tile(normal, (n, 1))
+    return Observation(P, N, np.full((n, 3), 0.5), np.ones(n), np.zeros((n, 2)), None, np.full(n, 2.0))
+
+
+def plane_map(offset=0.02):
+    xs = np.arange(-0.9, 0.95, 0.1)
+    X, Y = np.meshgrid(xs, xs)
+    P = np.c_[X.ravel(), Y.ravel(), np.full(X.size, offset)]
+    n = len(P)
+    gm = GaussianMap.create(torch.tensor(P, dtype=torch.float32),
+                            scales=torch.tensor([[0.05, 0.05, 0.01]]).repeat(n, 1),
+                            normals=torch.tensor([[0, 0, 1.0]]).repeat(n, 1))
+    gm.weight += 10
+    return gm
+
+
+def test_em_step_pulls_the_map_onto_the_observed_surface():
+    cfg = MonoEMConfig()
+    gm = plane_map(0.02)
+    for _ in range(5):
+        gm, unexplained, st = gmm.em_step(gm, plane_obs(seed=_), cfg)
+    z = gm.means[:, 2].numpy()
+    assert np.abs(z).max() < 0.012 and st["fused"] > 3000 and unexplained.mean() < 0.05
+    # gates: a far-away surface and a wrongly oriented one are not explained by this map
+    _, un_far, _ = gmm.em_step(plane_map(0.0), plane_obs(z=0.5), cfg)
+    _, un_tilt, _ = gmm.em_step(plane_map(0.0), plane_obs(normal=(1.0, 0, 0)), cfg)
+    assert un_far.all() and un_tilt.all()
+
+
+def test_kmeans_initialisation_counts():
+    obs = plane_obs(n=2560)
+    centres, labels = gmm.kmeans(obs.pts, 2560 // 128, seed=1)
+    assert centres.shape == (20, 3) and labels.max() == 19
+    gm = gmm.gaussians_from_clusters(obs, labels, centres, 0.005, kf=0)
+    assert 15 <= len(gm) <= 20
+    s = gm.scales.numpy()
+    assert np.all(s.min(1) < 0.01) and np.all(s.max(1) > 0.05)  # flat Gaussians lying in the plane
+
+
+def test_short_end_to_end_run_and_query(indoor_seq, tmp_path):
+    run = tmp_path / "run"
+    cfg = MonoEMConfig(buffer_size=3, input_stride=1)
+    res = run_monoem(indoor_seq, run, cfg, progress=False)
+    for name in ("trajectory.txt", "keyframes.txt", "map.ply", "map.state.npz", "config.json", "timings.json",
+                 "metrics.json", "tracking.json"):
+        assert (run / name).is_file(), name
+    assert res["frames"] == 8 and res["lost"] == 0 and res["gaussians"] > 10
+    assert res["ate_rmse_m"] < 0.1 and "f1_20cm" in res and "miou" in res
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["resolved_prior"] == "simulated:mapanything" and conf["resolved_features"] == "labels"
+    q = run_cli("query", "--run", run, "wall", "--threshold", "0.6", "--json")
+    assert q.returncode == 0, q.stderr
+    out = json.loads(q.stdout.strip().splitlines()[-1])
+    assert out["matches"] > 0 and out["max_score"] > 0.6
+    c = run_cli("query", "--run", run, "--classes", "wall,floor,table", "--json")
+    assert c.returncode == 0 and sum(json.loads(c.stdout.strip().splitlines()[-1])["counts"].values()) == res["gaussians"]
+
+
+class FlakyPrior:
+    """Wraps a prior and fails on chosen frames, as an empty prediction would."""
+
+    provides_poses, provides_matches, name = True, False, "flaky"
+
+    def __init__(self, inner, bad):
+        self.inner, self.bad = inner, set(bad)
+
+    def predict(self, frames, pairs=()):
+        from slam_core.priors import PriorError
+
+        if frames[-1].index in self.bad:
+            raise PriorError("empty prediction")
+        return self.inner.predict(frames, pairs)
+
+
+def test_tracking_loss_is_recorded_and_the_map_survives(indoor_seq):
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors import make_prior
+
+    seq = BlendslamSequence(indoor_seq)
+    cfg = MonoEMConfig(buffer_size=3, input_stride=1, map_every=1)
+    slam = MonoEMGS(cfg, seq.camera, FlakyPrior(make_prior("simulated:mapanything"), bad=[5]))
+    slam.initialize([seq[0], seq[1], seq[2]])
+    for i in (3, 4):
+        slam.step(seq[i])
+    n_before = len(slam.map)
+    r = slam.step(seq[5])
+    assert r.status == "lost" and not r.fused and "empty prediction" in r.stats["reason"]
+    assert len(slam.map) == n_before and bool(torch.isfinite(slam.map.means).all())
+    assert slam.step(seq[6]).status in ("tracked", "relocalized")
