@@ -72,7 +72,7 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
     P = np.stack([sp["x"], sp["y"], sp["z"]], 1).astype(np.float64)
     N = np.stack([sp["nx"], sp["ny"], sp["nz"]], 1)
     Pe = scale * (P @ S[:3, :3].T + S[:3, 3])
-    gm = GaussianMap.create(torch.tensor(Pe, dtype=torch.float32), scales=torch.full((len(P), 3), 0.01 * scale),
+    gm = GaussianMap.create(torch.tensor(Pe, dtype=torch.float32), scales=torch.full((len(P), 3), 1e-5),
                             colors=torch.tensor(np.stack([sp["red"], sp["green"], sp["blue"]], 1) / 255.0, dtype=torch.float32),
                             opacities=torch.full((len(P),), 0.9), normals=torch.tensor(N @ S[:3, :3].T, dtype=torch.float32),
                             class_ids=torch.tensor(sp["class"].astype(np.int64)))

@@ -114,8 +114,11 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
         from slam_core.gaussians import GaussianMap
 
         gm = GaussianMap.load_ply(map_p)
-        P = gm.means.double().numpy() * s @ R.T + t
-        N = gm.normals.double().numpy() @ R.T
+        # the reconstruction: each Gaussian's mean and 8 points at 1 sigma in its plane (a GMM map's
+        # surface; for point-sized Gaussians these collapse onto the mean)
+        P0, N0, _ = gm.surface_samples()
+        P = s * P0 @ R.T + t
+        N = N0 @ R.T
         eval_frames = sorted(set(ig.tolist()))[:: max(1, len(ig) // 50)]
         gt = None
         if hasattr(seq, "scene_points"):
@@ -134,11 +137,12 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
             if gt[2] is not None and bool((gm.class_ids >= 0).any()):
                 from scipy.spatial import cKDTree
 
-                labelled = gm.class_ids.numpy() >= 0
+                labelled = np.tile(gm.class_ids.numpy() >= 0, 9)
+                cls_rep = np.tile(gm.class_ids.numpy(), 9)
                 G_seen = gt[0] if gt[3] is None else gt[0][gt[3]]
                 cls_seen = gt[2] if gt[3] is None else gt[2][gt[3]]
                 _, j = cKDTree(P[labelled]).query(G_seen)  # each seen GT point takes its nearest Gaussian's class
-                res.update(semantic_metrics(gm.class_ids.numpy()[labelled][j], cls_seen))
+                res.update(semantic_metrics(cls_rep[labelled][j], cls_seen))
         # held-out frames rendered from the estimated poses
         import torch
 

@@ -44,24 +44,9 @@ def _robust_sim3(src, dst, iters=3):
 
 
 def _map_samples(gm: GaussianMap, lo, hi) -> PointSet:
-    """Dense points of the local submap: each Gaussian's mean and 8 points at 1 sigma along its two
-    largest axes (the surface it spans), with its colour and normal."""
+    """The local submap (Gaussians with means in [lo, hi]) as dense surface points."""
     sub, _ = gm.submap_bbox(lo, hi)
-    if len(sub) == 0:
-        return PointSet(np.zeros((0, 3)))
-    from slam_core.raster.project import quat_to_rotmat
-
-    R = quat_to_rotmat(sub.rotations).double().numpy()
-    s = sub.scales.double().numpy()
-    order = np.argsort(-s, axis=1)
-    a1 = np.take_along_axis(R, order[:, None, :1], 2)[..., 0] * np.take_along_axis(s, order[:, :1], 1)
-    a2 = np.take_along_axis(R, order[:, None, 1:2], 2)[..., 0] * np.take_along_axis(s, order[:, 1:2], 1)
-    mu = sub.means.double().numpy()
-    offs = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (0.7, 0.7), (-0.7, 0.7), (0.7, -0.7), (-0.7, -0.7)]
-    P = np.concatenate([mu + a * a1 + b * a2 for a, b in offs])
-    C = np.tile(sub.colors.double().numpy(), (len(offs), 1))
-    N = np.tile(sub.normals.double().numpy(), (len(offs), 1))
-    return PointSet(P, N, C)
+    return PointSet(*sub.surface_samples())
 
 
 class MonoEMGS:
