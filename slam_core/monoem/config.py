@@ -30,5 +30,6 @@ class MonoEMConfig(SLAMConfig):
     merge_chi2_2d: float = 9.21    # chi2_2(0.99)
     merge_depth_rel: float = 0.05
     icp_voxels: tuple = (0.04, 0.02)
+    icp_iterations: tuple = (30, 20)
     min_fitness: float = 0.3       # coloured-ICP fitness below this: tracking lost
     submap_margin: float = 0.3

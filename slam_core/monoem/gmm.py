@@ -40,6 +40,14 @@ def _cov_to_scale_rot(S: np.ndarray, min_scale: float) -> tuple[np.ndarray, np.n
     return np.sqrt(w), quat_wxyz_from_matrix(V)
 
 
+def _normals_from_cov(S: np.ndarray, hint: np.ndarray) -> np.ndarray:
+    """The axis of least spread of each covariance [N, 3, 3], signed to agree with ``hint`` [N, 3]."""
+    _, V = np.linalg.eigh(S)
+    n = V[:, :, 0]
+    n = n * np.sign(np.sum(n * hint, axis=1, keepdims=True) + 1e-12)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
 def _feature_pick(feats_members: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """The member feature closest (cosine) to the weighted average of the members' features."""
     avg = (weights[:, None] * feats_members).sum(0)
@@ -75,7 +83,9 @@ def gaussians_from_clusters(obs: Observation, labels: np.ndarray, centres: np.nd
             out["feats"].append(_feature_pick(obs.feats[idx], wk))
     if not out["means"]:
         return None
-    scales, quats = _cov_to_scale_rot(np.array(out["cov"]), min_scale)
+    covs = np.array(out["cov"])
+    scales, quats = _cov_to_scale_rot(covs, min_scale)
+    out["normals"] = list(_normals_from_cov(covs, np.array(out["normals"])))
     gm = GaussianMap.create(
         torch.tensor(np.array(out["means"]), dtype=torch.float32), scales=torch.tensor(scales, dtype=torch.float32),
         rotations=torch.tensor(quats, dtype=torch.float32), colors=torch.tensor(np.array(out["colors"]), dtype=torch.float32),
@@ -158,7 +168,7 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     col = gm.colors.double().numpy()
     new_c = (1 - eta)[:, None] * col[touched] + eta[:, None] * cbar
     new_n = (1 - eta)[:, None] * nrm[touched] + eta[:, None] * nbar
-    new_n /= np.maximum(np.linalg.norm(new_n, axis=1, keepdims=True), 1e-12)
+    new_n = _normals_from_cov(new_S, new_n)  # the flat axis of the updated covariance
     scales, quats = _cov_to_scale_rot(new_S, cfg.min_scale)
     t = torch.from_numpy(np.nonzero(touched)[0])
     gm.means[t] = torch.tensor(new_mu, dtype=gm.means.dtype)

@@ -143,7 +143,8 @@ class MonoEMGS:
         D = np.eye(4)
         if len(target) >= 50:
             try:
-                r = colored_icp(PointSet(world.pts, world.normals, world.colors), target, voxels=cfg.icp_voxels)
+                r = colored_icp(PointSet(world.pts, world.normals, world.colors), target, voxels=cfg.icp_voxels,
+                                iterations=cfg.icp_iterations)
                 D, fitness = r.T_target_source, r.fitness
             except RegistrationError:
                 fitness = 0.0
