@@ -108,3 +108,24 @@ def test_tracking_loss_is_recorded_and_the_map_survives(indoor_seq):
     assert r.status == "lost" and not r.fused and "empty prediction" in r.stats["reason"]
     assert len(slam.map) == n_before and bool(torch.isfinite(slam.map.means).all())
     assert slam.step(seq[6]).status in ("tracked", "relocalized")
+
+
+def test_cli_run_at_64x48_with_baselines(tmp_path):
+    """The smallest case through the command line: generate 8 frames at 64x48, run MonoEM-GS and both
+    baselines side by side, evaluate."""
+    seq = tmp_path / "seq"
+    g = run_cli("generate", "indoor", "--frames", 8, "--resolution", "64x48", "--samples", 2, "--no-denoise",
+                "--seed", 3, "--surface-density", 300, "--quiet", "--out", seq)
+    assert g.returncode == 0, g.stderr
+    r = run_cli("run", "monoem", "--data", seq, "--out", tmp_path / "run", "--baseline", "naive", "--baseline",
+                "icp-append", "--set", "buffer_size=3", "--set", "input_stride=1", "--set", "point_stride=1",
+                "--quiet", "--json")
+    assert r.returncode == 0, r.stderr
+    table = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(table) == {"MonoEM-GS", "naive", "icp-append"}
+    for name, res in table.items():
+        assert res["frames"] == 8 and "ate_rmse_m" in res, name
+    assert "MonoEM-GS" in r.stdout and "naive" in r.stdout  # the side-by-side table
+    assert (tmp_path / "run" / "baselines" / "naive" / "map.ply").is_file()
+    bad = run_cli("run", "monoem", "--data", seq, "--out", tmp_path / "r2", "--set", "nonsense=1")
+    assert bad.returncode == 2 and "unknown MonoEMConfig option" in bad.stderr
