@@ -104,8 +104,9 @@ def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.n
 
 def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: np.ndarray | None = None,
                 iterations=(30, 20, 14), lambda_geometric: float = 0.968) -> RegistrationResult:
-    """Open3D's coloured ICP (Park et al. 2017), coarse to fine over voxel sizes; normals estimated at
-    each level with radius 2 x voxel. Defaults from the MonoEM-GS notes."""
+    """Open3D's coloured ICP (Park et al. 2017), coarse to fine over voxel sizes. Normals the point
+    sets carry are averaged by the downsampling and kept; missing ones are estimated at each level
+    (radius 2 x voxel). Defaults from the MonoEM-GS notes."""
     import open3d as o3d
 
     _check(src, tgt, need_normals=False, need_colors=True)
@@ -117,7 +118,10 @@ def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: n
         if len(s.points) < 10 or len(t.points) < 10:
             continue
         for pc in (s, t):
-            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+            if pc.has_normals():
+                pc.normalize_normals()
+            else:
+                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
         try:
             result = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
                 lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, it))

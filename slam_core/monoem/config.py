@@ -15,6 +15,7 @@ class MonoEMConfig(SLAMConfig):
     points_per_gaussian: int = 128  # C: K = N_points / C at initialisation
     point_stride: int = 2
     em_knn: int = 8
+    em_subsample: int = 1          # fuse every n-th observation point (speed)
     gate_chi2: float = 11.34       # chi2_3(0.99)
     gate_normal_deg: float = 45.0
     w_normal: float = 1.0

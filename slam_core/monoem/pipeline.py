@@ -172,6 +172,8 @@ class MonoEMGS:
         if fuse and self.mode == "icp-append":
             self._cloud.append(world)
         elif fuse:
+            if cfg.em_subsample > 1:
+                world = world.select(np.arange(len(world)) % cfg.em_subsample == 0)
             self.map, unexplained, em = gmm.em_step(self.map, world, cfg)
             t0 = self._tick("em", t0)
             self.map, rs = gmm.raster_refine(self.map, world, unexplained, self.camera, T, cfg, kf=frame.index)
