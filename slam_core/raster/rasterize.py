@@ -37,8 +37,8 @@ class _RasterizeCPU(torch.autograd.Function):
         ext = load()
         m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon = ctx.saved_tensors
         width, height = ctx.size
-        g_out = torch.zeros_like(f.new_empty(height, width, f.shape[1])) if g_out is None else g_out.float().contiguous()
-        g_alpha = torch.zeros(height, width) if g_alpha is None else g_alpha.float().contiguous()
+        g_out = f.new_zeros(height, width, f.shape[1]) if g_out is None else g_out.float().contiguous()
+        g_alpha = f.new_zeros(height, width) if g_alpha is None else g_alpha.float().contiguous()
         gm, gc, go, gf = ext.rasterize_backward(m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon, g_out, g_alpha,
                                                 width, height)
         return gm, gc, go, gf, None, None, None, None, None, None
