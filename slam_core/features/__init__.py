@@ -40,8 +40,12 @@ class FeatureMap:
         x0, y0 = np.minimum(np.floor(x).astype(int), w - 2 if w > 1 else 0), np.minimum(np.floor(y).astype(int), h - 2 if h > 1 else 0)
         x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
         a, b = (x - x0)[:, None], (y - y0)[:, None]
-        g = self.grid
-        f = (1 - a) * (1 - b) * g[y0, x0] + a * (1 - b) * g[y0, x1] + (1 - a) * b * g[y1, x0] + a * b * g[y1, x1]
+        g = self.grid.reshape(h * w, -1)
+        a, b = a.astype(np.float32), b.astype(np.float32)
+        f = np.take(g, y0 * w + x0, axis=0)
+        f *= (1 - a) * (1 - b)
+        for idx, wt in ((y0 * w + x1, a * (1 - b)), (y1 * w + x0, (1 - a) * b), (y1 * w + x1, a * b)):
+            f += wt * np.take(g, idx, axis=0)
         return (f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 
@@ -91,14 +95,16 @@ class LabelFeatures:
         s = self.stride
         cls = frame.class_id[s // 2::s, s // 2::s].astype(np.int64)
         cls = np.clip(cls, 0, len(self.table) - 1)
-        feats = self.table[cls]  # [h, w, D]
+        present, inv = np.unique(cls, return_inverse=True)
+        onehot = np.eye(len(present), dtype=np.float32)[inv.reshape(cls.shape)]  # [h, w, classes present]
         if self.mix_radius > 0:  # boundaries: each cell averages its neighbourhood, so edges blend classes
             from scipy.ndimage import uniform_filter
 
             k = 2 * self.mix_radius + 1
-            feats = uniform_filter(feats, size=(k, k, 1), mode="nearest")
+            onehot = uniform_filter(onehot, size=(k, k, 1), mode="nearest")  # blur is linear: blur the labels
+        feats = onehot @ self.table[present]
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, frame.index]))
-        feats = feats + self.noise * rng.normal(size=feats.shape).astype(np.float32) / np.sqrt(self.dim) * 4
+        feats += (self.noise * 4 / np.sqrt(self.dim)) * rng.standard_normal(feats.shape, dtype=np.float32)
         feats /= np.maximum(np.linalg.norm(feats, axis=2, keepdims=True), 1e-12)
         return FeatureMap(feats.astype(np.float32), float(s), float(s // 2))
 

@@ -105,23 +105,30 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     n = len(obs)
     if n == 0 or len(gm) == 0:
         return gm, np.ones(n, bool), {"fused": 0}
+    from slam_core.raster.project import quat_to_rotmat
+
     mu = gm.means.double().numpy()
-    S = gm.covariances().double().numpy()
+    Rg = quat_to_rotmat(gm.rotations.double()).numpy()      # Sigma_j = R_j diag(s_j^2) R_j^T
+    lam = gm.scales.double().numpy() ** 2
+    S = np.einsum("nij,nj,nkj->nik", Rg, lam, Rg)
     nrm = gm.normals.double().numpy()
     k = min(cfg.em_knn, len(gm))
     _, nn = cKDTree(mu).query(obs.pts, k=k)
     nn = nn.reshape(n, k)
     z = obs.z if obs.z is not None else np.ones(n)
     sig2 = (cfg.point_sigma_rel * z) ** 2 + cfg.min_scale**2  # measurement noise grows with depth
-    Sj = S[nn] + sig2[:, None, None, None] * np.eye(3)
     d = obs.pts[:, None, :] - mu[nn]
-    d2 = np.einsum("nki,nki->nk", d, np.linalg.solve(Sj, d[..., None])[..., 0])
+    # (Sigma_j + sigma_i^2 I)^-1 in Sigma_j's eigenbasis: d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2)
+    dl = np.einsum("nkji,nkj->nki", Rg[nn], d)
+    d2 = np.sum(dl * dl / (lam[nn] + sig2[:, None, None]), axis=2)
     ncos = np.einsum("ni,nki->nk", obs.normals, nrm[nn])
     gate = (d2 < cfg.gate_chi2) & (ncos > np.cos(np.radians(cfg.gate_normal_deg)))
     score = -0.5 * d2 + cfg.w_normal * ncos
     if obs.feats is not None and gm.features is not None:
-        fj = gm.features.numpy()[nn]
-        score = score + cfg.w_feature * np.einsum("nd,nkd->nk", obs.feats, fj)
+        F = gm.features.numpy()
+        fo = np.asarray(obs.feats, np.float32)
+        fcos = np.stack([np.einsum("nd,nd->n", fo, F[nn[:, c]]) for c in range(k)], 1)  # one candidate at a time
+        score = score + cfg.w_feature * fcos
     score = np.where(gate, score, -np.inf)
     best = score.max(1)
     has = np.isfinite(best)
@@ -145,9 +152,10 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     xbar = sx[touched] / R[touched, None]
     Dx = X - mu[idx]
     # scatter of the assigned points around the current mean (tangential isotropy comes from it)
-    outer = np.einsum("ni,nj->nij", Dx * wf[:, None], Dx)
     Sx = np.zeros((m, 3, 3))
-    np.add.at(Sx, idx, outer)
+    for a in range(3):
+        for b in range(a, 3):
+            Sx[:, a, b] = Sx[:, b, a] = np.bincount(idx, wf * Dx[:, a] * Dx[:, b], minlength=m)
     Sx = Sx[touched] / R[touched, None, None]
     n_t = nrm[touched]
     # isotropy: ratio of the two tangential eigenvalues of the support (1 = evenly spread around the mean)

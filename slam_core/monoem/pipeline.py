@@ -132,6 +132,7 @@ class MonoEMGS:
         S_w_c = S_w_b @ T_b_c  # scale s included: this batch's geometry in world units
         t0 = self._tick("coarse_align", t0)
         obs_c = self._obs(pc, frame)
+        t0 = self._tick("observe", t0)
         if len(obs_c) < 50:
             return self._lost(frame, "empty prediction after filtering")
         world = obs_c.transformed(S_w_c)
