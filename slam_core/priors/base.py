@@ -57,6 +57,3 @@ class GeometryPrior:
     def predict(self, frames, pairs=()) -> PriorBatch:  # pragma: no cover - interface
         raise NotImplementedError
 
-
-def pointmap_from_depth(depth: np.ndarray, camera) -> np.ndarray:
-    return camera.backproject_depth(depth).astype(np.float32)
