@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--threshold", type=float, default=0.5)
     q.add_argument("--classes", default=None, help="comma-separated names: assign each Gaussian its best class")
     q.add_argument("--json", action="store_true")
+    from blendslam.blender_cli import add_parsers as add_blender_parsers
+
+    add_blender_parsers(sub)
     return p
 
 
@@ -215,6 +218,10 @@ def main(argv=None) -> int:
             return _export_prior(a)
         if a.command == "eval-traj":
             return _eval_traj(a)
+        if a.command in ("addon", "blender"):
+            from blendslam.blender_cli import main as blender_main
+
+            return blender_main(a)
         if a.command == "contact-sheet":
             from slam_core.data import open_sequence
             from slam_core.viz.contact_sheet import write_contact_sheet

@@ -106,6 +106,8 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
         R, t, s = np.eye(3), np.zeros(3), 1.0
     else:
         R, t, s = umeyama(T_est[ie, :3, 3], T_gt[ig, :3, 3], with_scale=align == "sim3")
+    # the transform that takes the estimate (and its map) into the ground-truth world: x_gt = s R x + t
+    res["alignment"] = {"kind": align, "R": np.asarray(R).tolist(), "t": np.asarray(t).tolist(), "s": float(s)}
     frame_of_est = dict(zip(ie.tolist(), ig.tolist()))
     kf_p = run / "keyframes.txt"
     keyframes = set(int(x) for x in kf_p.read_text().split()) if kf_p.is_file() else set()
