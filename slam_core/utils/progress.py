@@ -1,7 +1,13 @@
-"""A small progress bar on stderr: count, rate and ETA; line-per-update when stderr is not a TTY."""
+"""A small progress bar on stderr: count, rate and ETA; line-per-update when stderr is not a TTY.
+
+With the environment variable ``BLENDSLAM_PROGRESS=lines`` every update is instead one
+machine-readable line ``@progress N TOTAL DESC`` (unthrottled), which the Blender add-on parses for
+its progress bar.
+"""
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -14,7 +20,8 @@ class Progress:
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.t0 = time.perf_counter()
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.machine = os.environ.get("BLENDSLAM_PROGRESS") == "lines"
+        self.tty = not self.machine and hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last_print = 0.0
         self._draw(force=True)
 
@@ -28,6 +35,10 @@ class Progress:
 
     def _draw(self, force=False):
         if not self.enabled:
+            return
+        if self.machine:
+            self.stream.write(f"@progress {self.n} {self.total} {self.desc}\n")
+            self.stream.flush()
             return
         now = time.perf_counter()
         if not self.tty and not force and now - self._last_print < 10.0:

@@ -1,0 +1,313 @@
+"""Operators. Jobs run in subprocesses (``jobs.Job``) under a modal timer with a progress bar and a
+cancel button; in background mode (``bpy.app.background``, no event loop) the same operators run
+the job to the end before returning. Every failure is one line in the operator's report and leaves
+the scene as it was.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from . import jobs, query
+from .bundle import BundleError, load_bundle
+from .importers import ImportFailure, import_run, run_objects
+from .prefs import PythonError, output_folder, python_path
+
+EXPECTED = (PythonError, BundleError, ImportFailure, query.QueryError, ValueError, OSError)
+
+
+def _folder(text: str) -> Path | None:
+    return Path(bpy.path.abspath(text)).resolve() if text.strip() else None
+
+
+def _redraw(context) -> None:
+    for win in context.window_manager.windows:
+        for area in win.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+class JobOperator:
+    """Mixin: ``make_job(context)`` builds the Job, ``finish(context, job)`` uses its result (main thread)
+    and returns the report line."""
+
+    _timer = None
+
+    def make_job(self, context) -> jobs.Job:
+        raise NotImplementedError
+
+    def finish(self, context, job) -> str:
+        return f"{job.title}: done"
+
+    def cleanup(self) -> None:
+        pass
+
+    def execute(self, context):
+        if jobs.current is not None and not jobs.current.done:
+            self.report({"ERROR"}, f"another blendslam job is running ({jobs.current.title}); cancel it first")
+            return {"CANCELLED"}
+        try:
+            self._job = self.make_job(context)
+        except EXPECTED as e:
+            self.report({"ERROR"}, str(e))
+            self.cleanup()
+            return {"CANCELLED"}
+        wm = context.window_manager
+        wm.blendslam_running, wm.blendslam_progress, wm.blendslam_status = True, 0.0, self._job.title
+        jobs.current = self._job
+        if bpy.app.background or context.window is None:
+            self._job.run_sync()
+            return self._end(context)
+        self._job.start()
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        done = self._job.poll()
+        wm = context.window_manager
+        wm.blendslam_progress, wm.blendslam_status = self._job.fraction, self._job.status
+        _redraw(context)
+        if not done:
+            return {"PASS_THROUGH"}
+        wm.event_timer_remove(self._timer)
+        return self._end(context)
+
+    def _end(self, context):
+        job, wm = self._job, context.window_manager
+        wm.blendslam_running = False
+        jobs.current = None
+        try:
+            if job.cancelled:
+                wm.blendslam_status = f"{job.title}: cancelled"
+                self.report({"WARNING"}, wm.blendslam_status)
+                return {"CANCELLED"}
+            if job.error:
+                wm.blendslam_status = f"failed: {job.error}"
+                self.report({"ERROR"}, job.error)
+                return {"CANCELLED"}
+            try:
+                msg = self.finish(context, job)
+            except EXPECTED as e:
+                wm.blendslam_status = f"failed: {e}"
+                self.report({"ERROR"}, str(e))
+                return {"CANCELLED"}
+            wm.blendslam_progress, wm.blendslam_status = 1.0, msg
+            self.report({"INFO"}, msg)
+            return {"FINISHED"}
+        finally:
+            self.cleanup()
+            _redraw(context)
+
+
+def _cli(context) -> list:
+    return [python_path(context), "-m", "blendslam"]
+
+
+class _ImportsRun(JobOperator):
+    """Shared by the operators that end by importing a run: export it to a bundle, then build."""
+
+    parts = ("map", "trajectory", "gt")
+
+    def export_steps(self, context, cli, run: Path, data: Path | None):
+        self._tmp = tempfile.mkdtemp(prefix="blendslam_")
+        self._bundle = Path(self._tmp) / "bundle.npz"
+        argv = [*cli, "blender", "export", "--run", run, "--out", self._bundle]
+        if data is not None:
+            argv += ["--data", data]
+        if context.scene.blendslam.scene_points and "gt" in self.parts:
+            argv.append("--scene-points")
+        return [jobs.Step(argv, "reading the run", 0.1)]
+
+    def import_bundle(self, context) -> str:
+        s = context.scene.blendslam
+        b = load_bundle(self._bundle)
+        parts = list(self.parts) + (["scene"] if s.scene_points and "gt" in self.parts else [])
+        ell = {"AUTO": None, "ELLIPSOIDS": True, "POINTS": False}[s.display]
+        res = import_run(b, context.scene, parts=parts, align=s.align, ellipsoids=ell, size=s.size)
+        s.run = b.info["run"]
+        names = ", ".join(n for v in res["objects"].values() for n in v)
+        notes = "; ".join(res["messages"])
+        return f"imported {names}" + (f" ({notes})" if notes else "")
+
+    def finish(self, context, job):
+        return self.import_bundle(context)
+
+    def cleanup(self):
+        if getattr(self, "_tmp", None):
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+
+class BLENDSLAM_OT_generate(JobOperator, bpy.types.Operator):
+    """Render a labelled synthetic sequence (in a subprocess)"""
+
+    bl_idname = "blendslam.generate"
+    bl_label = "Generate"
+
+    def make_job(self, context):
+        s = context.scene.blendslam
+        out = _folder(s.generate_out) or output_folder(context) / f"{s.kind}-seed{s.seed}-{s.frames}f"
+        self._out = out
+        argv = [*_cli(context), "generate", s.kind, "--frames", s.frames, "--seed", s.seed,
+                "--resolution", f"{s.width}x{s.height}", "--out", out]
+        return jobs.Job("generate", [jobs.Step(argv, f"generating {s.kind}")])
+
+    def finish(self, context, job):
+        context.scene.blendslam.sequence = str(self._out)
+        return f"generated {context.scene.blendslam.frames} frames into {self._out}"
+
+
+class BLENDSLAM_OT_run_slam(_ImportsRun, bpy.types.Operator):
+    """Run the SLAM system over the sequence (in a subprocess), then import its map and trajectory"""
+
+    bl_idname = "blendslam.run_slam"
+    bl_label = "Run SLAM"
+
+    def make_job(self, context):
+        s = context.scene.blendslam
+        seq = _folder(s.sequence)
+        if seq is None or not seq.is_dir():
+            raise ImportFailure(f"sequence folder '{s.sequence}' not found")
+        run = _folder(s.run_out) or output_folder(context) / "runs" / f"{seq.name}-{s.system}"
+        cli = _cli(context)
+        argv = [*cli, "run", s.system, "--data", seq, "--out", run, "--prior", s.prior, "--features", s.features]
+        steps = [jobs.Step(argv, f"running {s.system}")] + self.export_steps(context, cli, run, seq)
+        return jobs.Job(f"run {s.system}", steps)
+
+
+class _ImportOperator(_ImportsRun):
+    def make_job(self, context):
+        s = context.scene.blendslam
+        run = _folder(s.run)
+        if run is None:
+            raise ImportFailure("choose a run folder to import")
+        data = _folder(s.sequence) if s.sequence.strip() else None
+        return jobs.Job(f"import {'/'.join(self.parts)}", self.export_steps(context, _cli(context), run, data))
+
+
+class BLENDSLAM_OT_import_map(_ImportOperator, bpy.types.Operator):
+    """Import the run's Gaussian map (mesh + attributes, drawn as ellipsoids or points)"""
+
+    bl_idname = "blendslam.import_map"
+    bl_label = "Import map"
+    parts = ("map",)
+
+
+class BLENDSLAM_OT_import_trajectory(_ImportOperator, bpy.types.Operator):
+    """Import the run's trajectory: path, keyframe frustums, an animated camera, the ground-truth path"""
+
+    bl_idname = "blendslam.import_trajectory"
+    bl_label = "Import trajectory"
+    parts = ("trajectory", "gt")
+
+
+def _map_object(context):
+    s = context.scene.blendslam
+    run = _folder(s.run)
+    if run is None:
+        raise ImportFailure("choose the run folder whose map to colour")
+    objs = run_objects(str(run), "map")
+    if not objs:
+        raise ImportFailure(f"{run}: import its map first")
+    return run, objs[0]
+
+
+class _ColoursMap(JobOperator):
+    """Shared by the query and class view: a ``blendslam query`` on the run of an imported map."""
+
+    def query_job(self, context, title: str, args: list) -> jobs.Job:
+        self._run, obj = _map_object(context)
+        self._obj_name = obj.name
+        steps = [jobs.Step([*_cli(context), "query", "--run", self._run, *args, "--json"], title)] if args else []
+        return jobs.Job(title, steps)
+
+
+class BLENDSLAM_OT_query(_ColoursMap, bpy.types.Operator):
+    """Colour the Gaussians by their similarity to the text query"""
+
+    bl_idname = "blendslam.query"
+    bl_label = "Query"
+
+    def make_job(self, context):
+        s = context.scene.blendslam
+        if not s.query.strip():
+            raise ImportFailure("type a query")
+        return self.query_job(context, "scoring the map", [s.query, "--threshold", s.threshold])
+
+    def finish(self, context, job):
+        s = context.scene.blendslam
+        scores = np.load(self._run / "query" / "scores.npy")
+        n = query.colour_by_scores(bpy.data.objects[self._obj_name], scores, s.threshold)
+        s.legend.clear()
+        return f"'{s.query}': {n} of {len(scores)} Gaussians at cosine >= {s.threshold:.2f} (max {scores.max():.3f})"
+
+
+class BLENDSLAM_OT_classes(_ColoursMap, bpy.types.Operator):
+    """Colour every Gaussian by its best class (the typed names, or the map's own classes) and show a legend"""
+
+    bl_idname = "blendslam.classes"
+    bl_label = "Class view"
+
+    def make_job(self, context):
+        self._names = [n.strip() for n in context.scene.blendslam.classes.split(",") if n.strip()]
+        # no names: the map's own classes, no subprocess needed
+        return self.query_job(context, "assigning classes", ["--classes", ",".join(self._names)] if self._names else [])
+
+    def finish(self, context, job):
+        s, obj = context.scene.blendslam, bpy.data.objects[self._obj_name]
+        if self._names:
+            labels = np.load(self._run / "query" / "classes.npy")
+            names = dict(enumerate(json.loads((self._run / "query" / "classes.json").read_text())["names"]))
+        else:
+            labels = np.empty(len(obj.data.vertices), np.int32)
+            obj.data.attributes["class_id"].data.foreach_get("value", labels)
+            names = {int(k): v for k, v in json.loads(obj.get("blendslam_class_names", "{}")).items()}
+        legend = query.colour_by_classes(obj, labels, names)
+        s.legend.clear()
+        for name, colour, count in legend:
+            item = s.legend.add()
+            item.name, item.color, item.count = name, colour, count
+        return f"{len(legend)} classes over {len(labels)} Gaussians"
+
+
+class BLENDSLAM_OT_reset_colors(bpy.types.Operator):
+    """Show the map's own colours again"""
+
+    bl_idname = "blendslam.reset_colors"
+    bl_label = "Map colours"
+
+    def execute(self, context):
+        try:
+            query.reset(_map_object(context)[1])
+        except EXPECTED as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        context.scene.blendslam.legend.clear()
+        return {"FINISHED"}
+
+
+class BLENDSLAM_OT_cancel(bpy.types.Operator):
+    """Stop the running blendslam job"""
+
+    bl_idname = "blendslam.cancel"
+    bl_label = "Cancel"
+
+    def execute(self, context):
+        if jobs.current is None or jobs.current.done:
+            self.report({"WARNING"}, "no blendslam job is running")
+            return {"CANCELLED"}
+        jobs.current.cancel()
+        return {"FINISHED"}
+
+
+classes = (BLENDSLAM_OT_generate, BLENDSLAM_OT_run_slam, BLENDSLAM_OT_import_map, BLENDSLAM_OT_import_trajectory,
+           BLENDSLAM_OT_query, BLENDSLAM_OT_classes, BLENDSLAM_OT_reset_colors, BLENDSLAM_OT_cancel)

@@ -1,0 +1,67 @@
+"""The panel's settings (``scene.blendslam``) and the job display (``window_manager.blendslam_*``)."""
+
+from __future__ import annotations
+
+import bpy
+
+SYSTEMS = [("monoem", "MonoEM-GS", "MonoEM-GS: geometry prior + EM on a Gaussian mixture map"),
+           ("s3po", "S3PO-GS", "S3PO-GS: Gaussian splatting SLAM with a pointmap prior")]
+
+
+class BLENDSLAM_PG_legend_item(bpy.types.PropertyGroup):
+    name: bpy.props.StringProperty()
+    color: bpy.props.FloatVectorProperty(subtype="COLOR_GAMMA", size=3, min=0.0, max=1.0)
+    count: bpy.props.IntProperty()
+
+
+class BLENDSLAM_PG_settings(bpy.types.PropertyGroup):
+    # generate
+    kind: bpy.props.EnumProperty(name="Scene", items=[("indoor", "Indoor", "A furnished room"),
+                                                      ("outdoor", "Outdoor", "A street with a turn")])
+    frames: bpy.props.IntProperty(name="Frames", default=30, min=2, max=100000)
+    seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
+    width: bpy.props.IntProperty(name="Width", default=320, min=16, max=8192)
+    height: bpy.props.IntProperty(name="Height", default=240, min=16, max=8192)
+    generate_out: bpy.props.StringProperty(name="Output", subtype="DIR_PATH",
+                                           description="Sequence folder to write (empty: in the default output folder)")
+    # run SLAM
+    system: bpy.props.EnumProperty(name="System", items=SYSTEMS)
+    sequence: bpy.props.StringProperty(name="Sequence", subtype="DIR_PATH", description="The sequence folder")
+    prior: bpy.props.StringProperty(name="Prior", default="auto",
+                                    description="auto | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
+    features: bpy.props.EnumProperty(name="Features", items=[(k, k, "") for k in ("auto", "labels", "dinov3", "none")])
+    run_out: bpy.props.StringProperty(name="Run folder", subtype="DIR_PATH",
+                                      description="Where the run goes (empty: runs/<sequence>-<system> in the output folder)")
+    # import
+    run: bpy.props.StringProperty(name="Run", subtype="DIR_PATH", description="A run folder to import")
+    align: bpy.props.BoolProperty(name="Align to ground truth", default=True,
+                                  description="Place the estimate in the ground-truth world by the run's Sim(3)")
+    display: bpy.props.EnumProperty(name="Draw", items=[("AUTO", "Auto", "Ellipsoids up to 500k Gaussians, else points"),
+                                                        ("ELLIPSOIDS", "Ellipsoids", "Oriented ellipsoids"),
+                                                        ("POINTS", "Points", "Points")])
+    size: bpy.props.FloatProperty(name="Size (sigma)", default=1.5, min=0.0, max=10.0)
+    scene_points: bpy.props.BoolProperty(name="Ground-truth surface", default=False,
+                                         description="Also import the sequence's scene_points.ply")
+    # query
+    query: bpy.props.StringProperty(name="Query", description="Text to score every Gaussian against")
+    threshold: bpy.props.FloatProperty(name="Threshold", default=0.5, min=-1.0, max=1.0)
+    classes: bpy.props.StringProperty(name="Classes", default="wall,floor,table,chair,shelf",
+                                      description="Comma-separated class names (empty: the map's own classes)")
+    legend: bpy.props.CollectionProperty(type=BLENDSLAM_PG_legend_item)
+
+
+classes = (BLENDSLAM_PG_legend_item, BLENDSLAM_PG_settings)
+
+
+def register_props():
+    bpy.types.Scene.blendslam = bpy.props.PointerProperty(type=BLENDSLAM_PG_settings)
+    wm = bpy.types.WindowManager
+    wm.blendslam_progress = bpy.props.FloatProperty(min=0.0, max=1.0, subtype="FACTOR")
+    wm.blendslam_status = bpy.props.StringProperty()
+    wm.blendslam_running = bpy.props.BoolProperty()
+
+
+def unregister_props():
+    del bpy.types.Scene.blendslam
+    for k in ("blendslam_progress", "blendslam_status", "blendslam_running"):
+        delattr(bpy.types.WindowManager, k)
