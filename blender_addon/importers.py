@@ -211,7 +211,7 @@ def import_ground_truth(b: Bundle, coll, run: str, created: Created, scene_point
     if scene_points and b.has("scene_points") and len(b.scene_points):
         n = len(b.scene_points)
         mesh = points_mesh(f"{b.name} scene points", b.scene_points, created)
-        r = 0.5 * float(b.info.get("scene_point_spacing") or 0.02)
+        r = 0.8 * float(b.info.get("scene_point_spacing") or 0.02)  # radius: neighbouring discs overlap
         set_attribute(mesh, "scale", "FLOAT_VECTOR", np.full((n, 3), r, np.float32))
         set_attribute(mesh, "rotation", "QUATERNION", np.tile(np.float32([1, 0, 0, 0]), (n, 1)))
         col = rgba(srgb_to_linear(b.scene_colors.astype(np.float32) / 255.0))

@@ -1,6 +1,7 @@
-"""``blendslam demo`` / ``make demo``: generate a short indoor sequence and a contact sheet of it.
+"""``blendslam demo`` / ``make demo``: generate a short indoor sequence and a contact sheet of it, run
+MonoEM-GS over it, and build the result as a Blender scene (``demo.blend``) with a preview PNG.
 
-Needs no model weights: everything runs on the embedded defaults.
+Needs no model weights: everything runs on the embedded defaults (the simulated prior, label features).
 """
 
 from __future__ import annotations
@@ -31,4 +32,25 @@ def run_demo(out="demo_out", frames: int = 12, resolution: str = "320x240", seed
         generate(cfg, seq_dir)
     sheet = write_contact_sheet(open_sequence(seq_dir), out / "contact_sheet.png", n_frames=4)
     print(f"contact sheet: {sheet.resolve()}")
+    run_dir = out / "run"
+    res = _run_slam(seq_dir, run_dir, frames)
+    print(f"MonoEM-GS: {res['frames']} frames, {res['gaussians']} Gaussians"
+          + (f", ATE {100 * res['ate_rmse_m']:.1f} cm" if "ate_rmse_m" in res else "") + f" -> {run_dir.resolve()}")
+    from blendslam.blender_headless import build_blend
+
+    scene = build_blend(run_dir, out / "demo.blend", preview=out / "preview.png", resolution=(960, 480), samples=16)
+    print(f"Blender scene: {Path(scene['blend']).resolve()}")
+    print(f"preview: {Path(scene['preview']).resolve()}")
     return 0
+
+
+def _run_slam(seq_dir: Path, run_dir: Path, frames: int) -> dict:
+    """MonoEM-GS on the demo sequence (its smallest buffer when the sequence is short)."""
+    from slam_core.errors import BlendslamError
+    from slam_core.monoem.config import MonoEMConfig
+    from slam_core.monoem.run import run_monoem
+
+    cfg = MonoEMConfig.from_overrides({} if frames >= 2 * 4 + 1 else {"buffer_size": 3, "input_stride": 1})
+    if frames < cfg.buffer_size + 1:
+        raise BlendslamError(f"the demo needs at least {cfg.buffer_size + 1} frames for MonoEM-GS, got {frames}")
+    return run_monoem(seq_dir, run_dir, cfg, progress=True)
