@@ -53,13 +53,16 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
     v.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     r = sub.add_parser("run", help="run a SLAM system over a sequence into a run folder")
-    r.add_argument("system", choices=["monoem"], help="monoem (MonoEM-GS); s3po comes with its issue")
+    r.add_argument("system", choices=["monoem", "s3po"], help="monoem (MonoEM-GS, indoor) or s3po (S3PO-GS, outdoor)")
     r.add_argument("--data", required=True, help="sequence folder")
     r.add_argument("--out", required=True, help="run folder")
     r.add_argument("--prior", default="auto", help="auto | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
     r.add_argument("--features", default="auto", help="auto | labels | dinov3 | none")
     r.add_argument("--baseline", action="append", choices=["naive", "icp-append"], default=None,
-                   help="also run a baseline (repeatable), evaluated side by side")
+                   help="also run a baseline (repeatable; monoem: naive, icp-append; s3po: naive), evaluated side by side")
+    r.add_argument("--ablate", action="append", default=None,
+                   choices=["scale-alignment", "point-replacement", "geometry-loss", "pose-refinement"],
+                   help="s3po: also run the system without this component (repeatable), evaluated side by side")
     r.add_argument("--frames", type=int, default=0, help="only the first N frames")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
@@ -91,23 +94,38 @@ def _parse_sets(items):
 
 
 def _run(a) -> int:
-    from slam_core.monoem.config import MonoEMConfig
-    from slam_core.monoem.run import run_monoem
+    from pathlib import Path
 
-    cfg = MonoEMConfig.from_overrides({"prior": a.prior, "features": a.features, "max_frames": a.frames,
-                                       "seed": a.seed, **_parse_sets(a.set)})
-    table = {"MonoEM-GS": run_monoem(a.data, a.out, cfg, progress=not a.quiet)}
-    for b in a.baseline or []:
+    sets = _parse_sets(a.set)
+    common = {"prior": a.prior, "max_frames": a.frames, "seed": a.seed}
+    if a.system == "monoem":
         from dataclasses import replace
-        from pathlib import Path
 
-        table[b] = run_monoem(a.data, Path(a.out) / "baselines" / b, replace(cfg), baseline=b, progress=not a.quiet)
-    keys = ["ate_rmse_m", "scale_error", "accuracy_m", "completion_m", "f1_5cm", "f1_20cm", "normal_consistency",
-            "psnr", "ssim", "miou", "gaussians", "lost", "ms_per_frame"]
+        from slam_core.monoem.config import MonoEMConfig
+        from slam_core.monoem.run import run_monoem
+
+        if a.ablate:
+            raise BlendslamError("--ablate is for s3po; MonoEM-GS compares against --baseline naive / icp-append")
+        cfg = MonoEMConfig.from_overrides({**common, "features": a.features, **sets})
+        table = {"MonoEM-GS": run_monoem(a.data, a.out, cfg, progress=not a.quiet)}
+        for b in a.baseline or []:
+            table[b] = run_monoem(a.data, Path(a.out) / "baselines" / b, replace(cfg), baseline=b, progress=not a.quiet)
+    else:
+        from slam_core.s3po.config import S3POConfig
+        from slam_core.s3po.run import run_variants
+
+        if set(a.baseline or []) - {"naive"}:
+            raise BlendslamError("s3po has one baseline: --baseline naive (MonoGS with the prior's unaligned pointmaps)")
+        feats = "none" if a.features == "auto" else a.features
+        cfg = S3POConfig.from_overrides({**common, "features": feats, **sets})
+        table = run_variants(a.data, a.out, cfg, ablations=a.ablate or (), baseline=bool(a.baseline), progress=not a.quiet)
+    keys = ["ate_rmse_m", "ate_pct_path", "scale_error", "scale_drift", "accuracy_m", "completion_m", "f1_5cm",
+            "f1_20cm", "normal_consistency", "psnr", "ssim", "miou", "gaussians", "keyframes", "lost", "ms_per_frame"]
     keys = [k for k in keys if any(k in r for r in table.values())]
-    print(f"{'':<12}" + "".join(f"{k[:12]:>13}" for k in keys))
+    w = max(12, *(len(n) + 1 for n in table))
+    print(f"{'':<{w}}" + "".join(f"{k[:12]:>13}" for k in keys))
     for name, r in table.items():
-        print(f"{name:<12}" + "".join(f"{r.get(k, float('nan')):>13.4f}" for k in keys))
+        print(f"{name:<{w}}" + "".join(f"{r.get(k, float('nan')):>13.4f}" for k in keys))
     if a.json:
         print(json.dumps({name: {k: v for k, v in r.items() if k != "plots"} for name, r in table.items()}))
     return 0

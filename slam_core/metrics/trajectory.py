@@ -53,6 +53,9 @@ class TrajectoryMetrics:
     rpe_rot_deg: float
     scale: float
     scale_error: float
+    path_length_m: float       # ground-truth path length over the matched poses
+    ate_pct_path: float        # ATE rmse as a percentage of the path length
+    scale_drift: float         # |s_last / s_first - 1| of Sim(3) fits to the first and last windows (nan if < 12 poses)
     errors_m: np.ndarray = field(repr=False)         # [M] per matched pose
     timestamps: np.ndarray = field(repr=False)       # [M]
     gt_xyz: np.ndarray = field(repr=False)           # [M, 3]
@@ -106,8 +109,25 @@ def evaluate_trajectory(t_gt, T_gt, t_est, T_est, align: str = "sim3", max_dt: f
     else:
         rpe_t = rpe_r = float("nan")
     ts = np.asarray(t_gt, float)[ig] if associate else np.arange(len(ig), dtype=float)
-    return TrajectoryMetrics(align, len(ig), float(np.sqrt(np.mean(err**2))), float(err.mean()), float(np.median(err)),
-                             float(err.max()), rpe_t, rpe_r, float(s), float(abs(s - 1.0)), err, ts, pg, pe_al)
+    path = float(np.linalg.norm(np.diff(pg, axis=0), axis=1).sum())
+    rmse = float(np.sqrt(np.mean(err**2)))
+    return TrajectoryMetrics(align, len(ig), rmse, float(err.mean()), float(np.median(err)),
+                             float(err.max()), rpe_t, rpe_r, float(s), float(abs(s - 1.0)), path,
+                             100.0 * rmse / path if path > 0 else float("nan"), scale_drift(pg, pe), err, ts, pg, pe_al)
+
+
+def scale_drift(p_gt: np.ndarray, p_est: np.ndarray, window: int = 50) -> float:
+    """Scale drift: the Sim(3) scales fitted to the first and the last ``window`` matched positions
+    (a quarter of the trajectory when it is shorter than 4 windows), as |s_last / s_first - 1|."""
+    n = len(p_gt)
+    w = min(window, n // 4)
+    if w < 3:
+        return float("nan")
+    if min(np.ptp(p_est[:w], 0).max(), np.ptp(p_est[-w:], 0).max()) < 1e-9:
+        return float("nan")  # a standing camera: no scale to compare
+    s0 = umeyama(p_est[:w], p_gt[:w], with_scale=True)[2]
+    s1 = umeyama(p_est[-w:], p_gt[-w:], with_scale=True)[2]
+    return float(abs(s1 / s0 - 1.0)) if s0 > 0 else float("nan")
 
 
 def read_trajectory(path, fmt: str = "auto") -> tuple[np.ndarray, np.ndarray]:

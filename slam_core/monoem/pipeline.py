@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -15,16 +14,7 @@ from slam_core.monoem import gmm
 from slam_core.monoem.config import MonoEMConfig
 from slam_core.registration import PointSet, RegistrationError, colored_icp
 from slam_core.slam.points import observe
-
-
-@dataclass
-class FrameResult:
-    index: int
-    T_world_cam: np.ndarray
-    status: str            # "init", "tracked", "lost", "relocalized"
-    fused: bool
-    fitness: float = float("nan")
-    stats: dict = field(default_factory=dict)
+from slam_core.slam.results import FrameResult  # noqa: F401 (re-exported)
 
 
 def _sim3(R, t, s):

@@ -16,12 +16,9 @@ from slam_core.utils.progress import Progress
 
 
 def _resolve(cfg: MonoEMConfig, seq):
-    from slam_core.data.blendslam_format import BlendslamSequence
-    from slam_core.priors import make_prior
+    from slam_core.slam.run_folder import resolve_prior
 
-    generated = isinstance(seq, BlendslamSequence)
-    spec = cfg.prior if cfg.prior != "auto" else (f"simulated:{cfg.prior_profile}" if generated else "sensor")
-    prior = make_prior(spec, seed=cfg.seed)
+    spec, prior, generated = resolve_prior(cfg, seq)
     feats_spec = cfg.features if cfg.features != "auto" else ("labels" if generated else "none")
     features = None
     if feats_spec == "labels":
@@ -73,26 +70,11 @@ def run_monoem(data, out, cfg: MonoEMConfig, baseline: str | None = None, progre
         ids = [c for c, nm in sorted(seq.class_names.items()) if nm not in ("void", "sky")]
         best, _ = assign_classes(slam.map.features.numpy(), features.text, [seq.class_names[c] for c in ids])
         slam.map.class_ids = torch.tensor(np.array(ids)[best], dtype=torch.int64)
-    results = sorted(slam.results, key=lambda r: r.index)
-    stamps = seq.timestamps()
-    write_tum(out / "trajectory.txt", stamps[[r.index for r in results]], np.stack([r.T_world_cam for r in results]))
-    (out / "keyframes.txt").write_text("".join(f"{r.index}\n" for r in results if r.fused))
-    lost = [r.index for r in results if r.status == "lost"]
-    (out / "tracking.json").write_text(json.dumps([{"frame": r.index, "status": r.status, "fitness": r.fitness,
-                                                    **{k: v for k, v in r.stats.items()}} for r in results], indent=1))
-    slam.map.save_ply(out / "map.ply")
-    slam.map.save_state(out / "map.state.npz")
-    cfg.save(out / "config.json")
-    cfg_json = json.loads((out / "config.json").read_text())
-    cfg_json.update({"resolved_prior": spec, "resolved_features": feats_spec, "baseline": baseline, "data": str(data)})
-    (out / "config.json").write_text(json.dumps(cfg_json, indent=2) + "\n")
-    n_proc = max(1, len(results))
-    backend = {k: v for k, v in slam.timings.items() if k != "prior"}
-    timings = {"wall_s": wall, "frames": len(results), "ms_per_frame": 1000 * wall / n_proc,
-               "backend_ms_per_frame": 1000 * sum(backend.values()) / n_proc,
-               "stages_ms_per_frame": {k: 1000 * v / n_proc for k, v in slam.timings.items()}, "lost_frames": lost}
-    (out / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
-    summary = {"frames": len(results), "lost": len(lost), "gaussians": len(slam.map), **timings}
+    from slam_core.slam.run_folder import write_run
+
+    summary = write_run(out, seq, slam.results, slam.map, cfg, {"resolved_prior": spec, "resolved_features": feats_spec,
+                                                              "baseline": baseline, "data": str(data)},
+                        slam.timings, wall)
     if evaluate and seq.has_groundtruth:
         from slam_core.metrics.evaluate import evaluate_run
 

@@ -1,0 +1,97 @@
+"""S3PO-GS parameters. Upstream defaults (3DAgentWorld/S3PO-GS, a MonoGS fork) where they exist;
+iteration budgets scaled for a CPU and marked ``upstream: N`` (docs/s3po.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from slam_core.slam.config import SLAMConfig
+
+ABLATIONS = ("scale-alignment", "point-replacement", "geometry-loss", "pose-refinement")
+
+
+@dataclass
+class S3POConfig(SLAMConfig):
+    prior_profile: str = "mast3r"
+    features: str = "none"
+    ablate: tuple = ()               # subset of ABLATIONS
+    baseline: str = ""               # "naive": MonoGS + the prior's unaligned pointmaps
+    # --- initialisation (frame 0 at its ground-truth pose, only to fix the world frame)
+    init_downsample: int = 32        # random 1/n of the first frame's pixels become Gaussians
+    init_iters: int = 200            # upstream: 1050
+    init_densify_every: int = 100
+    point_size: float = 0.5          # scale = sqrt(mean sq. 3-NN distance * point_size) (upstream: min(0.05, 0.01 x
+    #                                  median depth), filled in by 1050 iterations; larger here so few iterations cover)
+    init_opacity: float = 0.5
+    w_rgb: float = 0.98              # photometric vs depth weight (0.98 L1 rgb + 0.02 L1 depth)
+    # --- tracking (pointmap-anchored pose estimation)
+    pnp_iterations: int = 100
+    pnp_reproj_px: float = 5.0
+    pnp_min_inliers: int = 20        # upstream: 6 (the solver minimum); fewer inliers = tracking failure
+    match_min_conf: float = 0.0
+    refine_iters: int = 5            # photometric refinement after PnP (paper: ~5 suffice; upstream budget 100)
+    refine_lr_rot: float = 0.003
+    refine_lr_trans: float = 0.001
+    refine_lr_exposure: float = 0.01
+    refine_converged: float = 1e-4   # stop when |tau| < this
+    grad_mask_factor: float = 1.1    # pixels with Scharr gradient > factor * median
+    max_refine_step: float = 0.05    # a refinement moving the camera further (x median depth): diverged
+    # --- keyframes (MonoGS rules)
+    kf_overlap: float = 0.9
+    kf_min_translation: float = 0.15  # x median depth (upstream: 0.05; a keyframe per frame on a CPU is too slow)
+    kf_translation: float = 0.25      # x median depth (upstream: 0.08)
+    window_size: int = 8
+    kf_cutoff: float = 0.3           # overlap coefficient below which a window keyframe is evicted
+    # --- scale alignment and point replacement
+    patch: int = 10
+    align_iters: int = 4
+    align_tol: float = 0.01
+    patch_mean_tol: float = 0.3
+    patch_std_tol: float = 0.3
+    z_correct: float = 0.1
+    min_correct_frac: float = 0.01
+    replace_rel: float = 0.15
+    new_downsample: int = 64          # random 1/n of the hybrid pointmap's pixels become Gaussians
+    new_uncovered_downsample: int = 16  # denser where the map renders nothing yet (alpha < 0.5)
+    # --- window mapping
+    map_iters: int = 10               # per new keyframe (upstream: 10)
+    map_iters_full: int = 60          # when the window first fills (upstream: 300)
+    map_views: int = 3                # views per iteration: the newest keyframe + random window / past ones (upstream: all + 2)
+    pose_window: int = 3              # the newest keyframes whose poses mapping optimises (lr x 0.5)
+    w_iso: float = 10.0
+    lr_means: float = 0.0016          # x the first frame's median depth
+    lr_colors: float = 0.0025 * 4
+    lr_opacity: float = 0.05
+    lr_scales: float = 0.005
+    lr_rotations: float = 0.001
+    densify_every: int = 150
+    densify_grad: float = 0.0002      # NDC-space gradient norm (3DGS)
+    prune_min_opacity: float = 0.005
+    prune_min_views: int = 1          # Gaussians of the newest 3 keyframes seen by <= this many keyframes go
+    # --- final colour refinement (upstream: 26k iterations, 0.8 L1 + 0.2 D-SSIM)
+    color_refine_iters: int = 100
+    # --- naive baseline: MonoGS photometric tracking
+    naive_track_iters: int = 30       # upstream MonoGS: 100
+    # --- misc
+    render_background: tuple = (0.0, 0.0, 0.0)
+    min_conf: float = 0.3
+    point_stride: int = 1
+
+    def __post_init__(self):
+        from slam_core.slam.config import ConfigError
+
+        self.ablate = tuple(self.ablate) if not isinstance(self.ablate, str) else tuple(
+            a for a in self.ablate.split(",") if a)
+        bad = [a for a in self.ablate if a not in ABLATIONS]
+        if bad:
+            raise ConfigError(f"unknown ablation(s) {', '.join(bad)} ({', '.join(ABLATIONS)})")
+        if self.baseline not in ("", "naive"):
+            raise ConfigError(f"unknown S3PO-GS baseline {self.baseline!r} (naive)")
+
+    def uses(self, part: str) -> bool:
+        """Whether a component of the full system is active (not ablated, not replaced by the baseline)."""
+        if part in self.ablate:
+            return False
+        if self.baseline == "naive" and part in ("scale-alignment", "point-replacement", "pnp", "pose-refinement"):
+            return False
+        return True
