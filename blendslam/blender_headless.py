@@ -115,6 +115,8 @@ def build_blend(run, out_blend, data=None, preview=None, resolution: tuple[int, 
         M = np.array(run_objects(runkey, "map")[0].matrix_world)
         est = np.concatenate([b.means.astype(np.float64), b.camera_matrix_world[:, :3, 3]])
         frame_pts = est @ M[:3, :3].T + M[:3, 3]
+        if len(frame_pts) == 0:
+            raise BlendslamError(f"{run}: nothing to render (no Gaussians, no trajectory)")
         hfov = 50.0
         T, dist = overview_pose(np.asarray(frame_pts, np.float64), hfov, w / H)
         cd = camera_data("preview camera", {"sensor_width": 36.0, "lens": 18.0 / math.tan(math.radians(hfov) / 2),
@@ -172,4 +174,4 @@ def print_summary(res: dict) -> None:
 
 
 def to_json(res: dict) -> str:
-    return json.dumps({k: v for k, v in res.items()})
+    return json.dumps(res)
