@@ -17,10 +17,10 @@ class S3POConfig(SLAMConfig):
     ablate: tuple = ()               # subset of ABLATIONS
     baseline: str = ""               # "naive": MonoGS + the prior's unaligned pointmaps
     # --- initialisation (frame 0 at its ground-truth pose, only to fix the world frame)
-    init_downsample: int = 32        # random 1/n of the first frame's pixels become Gaussians
+    init_downsample: int = 8         # random 1/n of the first frame's pixels become Gaussians (upstream: 32)
     init_iters: int = 200            # upstream: 1050
     init_densify_every: int = 100
-    point_size: float = 0.5          # scale = sqrt(mean sq. 3-NN distance * point_size) (upstream: min(0.05, 0.01 x
+    point_size: float = 0.3          # scale = sqrt(mean sq. 3-NN distance * point_size) (upstream: min(0.05, 0.01 x
     #                                  median depth), filled in by 1050 iterations; larger here so few iterations cover)
     init_opacity: float = 0.5
     w_rgb: float = 0.98              # photometric vs depth weight (0.98 L1 rgb + 0.02 L1 depth)
@@ -52,7 +52,7 @@ class S3POConfig(SLAMConfig):
     min_correct_frac: float = 0.01
     replace_rel: float = 0.15
     new_downsample: int = 64          # random 1/n of the hybrid pointmap's pixels become Gaussians
-    new_uncovered_downsample: int = 16  # denser where the map renders nothing yet (alpha < 0.5)
+    new_replaced_downsample: int = 8  # denser where the prior replaced the rendered depth (new / wrong surface)
     # --- window mapping
     map_iters: int = 10               # per new keyframe (upstream: 10)
     map_iters_full: int = 60          # when the window first fills (upstream: 300)
@@ -73,7 +73,11 @@ class S3POConfig(SLAMConfig):
     # --- naive baseline: MonoGS photometric tracking
     naive_track_iters: int = 30       # upstream MonoGS: 100
     # --- misc
+    track_scale: float = 0.5          # photometric pose refinement renders at this x the input resolution (upstream: 1)
+    map_scale: float = 1.0            # mapping renders at this x the input resolution (below 1 the rendered depth
+    #                                   drifts ~0.5% per keyframe: scale alignment compounds it)
     render_background: tuple = (0.0, 0.0, 0.0)
+    solid_alpha: float = 0.9          # rendered depth counts where the opacity exceeds this (alignment, PnP, replacement)
     min_conf: float = 0.3
     point_stride: int = 1
 

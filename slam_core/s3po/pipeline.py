@@ -43,11 +43,34 @@ class Keyframe:
     scale: float = 1.0
     median_depth: float = 1.0
     visible: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # uids of Gaussians it sees
+    lo: tuple | None = None           # (rgb, rgb_mask, depth_target) at the optimisation resolution
 
 
-def _rgb_tensor(frame) -> tuple[torch.Tensor, torch.Tensor]:
+def _rgb_tensor(frame, size=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """A frame's RGB in [0, 1] (resized to ``size`` = (w, h) if given) and upstream's rgb boundary mask."""
     rgb = torch.from_numpy(frame.rgb.astype(np.float32) / 255.0)
+    return _rgb_tensor_from(rgb, size or (rgb.shape[1], rgb.shape[0]))
+
+
+def _rgb_tensor_from(rgb: torch.Tensor, size) -> tuple[torch.Tensor, torch.Tensor]:
+    import cv2
+
+    if (size[0], size[1]) != (rgb.shape[1], rgb.shape[0]):
+        rgb = torch.from_numpy(cv2.resize(rgb.numpy(), size, interpolation=cv2.INTER_AREA))
     return rgb, rgb.sum(-1) > 0.01
+
+
+def _resize_depth(d: torch.Tensor, size) -> torch.Tensor:
+    """Area-average a depth map (0 = invalid) to ``size``; a target pixel is valid only where every
+    source pixel is (nearest-neighbour resampling would shift the depth by half a source pixel)."""
+    import cv2
+
+    if (size[0], size[1]) == (d.shape[1], d.shape[0]):
+        return d
+    a = d.numpy().astype(np.float32)
+    valid = cv2.resize((a > 0).astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    avg = cv2.resize(a, size, interpolation=cv2.INTER_AREA)
+    return torch.from_numpy(np.where(valid > 0.999, avg, 0.0).astype(np.float32))
 
 
 class S3POGS:
@@ -65,9 +88,18 @@ class S3POGS:
         self._map_iter = 0
         self._prev_frame = None
         self.bg = torch.tensor(cfg.render_background, dtype=torch.float32)
+        # optimisation (tracking refinement, mapping) renders at opt_scale x the input resolution
+        self.cam_opt = self._scaled_camera(cfg.map_scale)
+        self.opt_size = (self.cam_opt.width, self.cam_opt.height)
+        self.cam_track = self._scaled_camera(cfg.track_scale)
+        self.track_size = (self.cam_track.width, self.cam_track.height)
         self.extent = 1.0
 
     # ---------------------------------------------------------------- small utilities
+    def _scaled_camera(self, f: float):
+        w, h = max(8, round(self.camera.width * f)), max(8, round(self.camera.height * f))
+        return self.camera.resized(w, h) if (w, h) != (self.camera.width, self.camera.height) else self.camera
+
     def _tick(self, name, t0):
         self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
         return time.perf_counter()
@@ -75,11 +107,17 @@ class S3POGS:
     def _densify(self):
         self.model.densify_and_prune(self.cfg.densify_grad, self.extent, self.cfg.prune_min_opacity)
 
-    def _render(self, T_world_cam, grad=False, topk=0, pose_delta=None, exposure=None):
+    def _render(self, T_world_cam, grad=False, topk=0, pose_delta=None, exposure=None, camera=None):
         T = torch.from_numpy(np.asarray(T_world_cam)).float()
         with torch.set_grad_enabled(grad):
-            return self.model.render(self.camera, T, pose_delta=pose_delta, exposure=exposure, background=self.bg,
-                                     topk=topk)
+            return self.model.render(camera or self.camera, T, pose_delta=pose_delta, exposure=exposure,
+                                     background=self.bg, topk=topk)
+
+    def _lo(self, kf: Keyframe):
+        if kf.lo is None:
+            rgb, mask = _rgb_tensor_from(kf.rgb, self.opt_size)
+            kf.lo = (rgb, mask, _resize_depth(kf.depth_target, self.opt_size))
+        return kf.lo
 
     def _geometry(self, T_world_cam, topk: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The map's surface seen from a pose, without the sky Gaussians (they would bleed their depth
@@ -91,7 +129,7 @@ class S3POGS:
             out = self.model.render(self.camera, T, subset=solid, topk=topk)
         ids = out.topk_ids
         vis = torch.unique(ids[ids >= 0])
-        valid = out.alpha.numpy() > 0.5
+        valid = out.alpha.numpy() > self.cfg.solid_alpha
         return out.mean_depth().numpy(), valid, self.model.uid[solid][vis].numpy()
 
     def _pixels_to_world(self, depth, uv, T_world_cam):
@@ -115,18 +153,18 @@ class S3POGS:
     # ---------------------------------------------------------------- losses
     def _view_loss(self, kf: Keyframe, pose_delta=None, geometry=True):
         cfg = self.cfg
-        out = self._render(kf.T_world_cam, grad=True, topk=4, pose_delta=pose_delta, exposure=kf.exposure)
-        m = kf.rgb_mask
-        l_rgb = (out.color - kf.rgb).abs()[m].mean()
+        rgb, m, target = self._lo(kf)
+        out = self._render(kf.T_world_cam, grad=True, pose_delta=pose_delta, exposure=kf.exposure, camera=self.cam_opt)
+        l_rgb = (out.color - rgb).abs()[m].mean()
         loss = cfg.w_rgb * l_rgb
         if geometry and cfg.uses("geometry-loss"):
-            dm = kf.depth_target > 0
+            dm = target > 0
             if bool(dm.any()):
                 # sum_i w_i (z_i - D): the expected depth error weighted by opacity. (Upstream compares
                 # sum_i w_i z_i with D, which pushes Gaussians back wherever opacity is below one; with
                 # maps this sparse that biased the rendered depth by ~5%, and scale alignment to that
                 # depth compounded it keyframe after keyframe.)
-                loss = loss + (1 - cfg.w_rgb) * (out.depth - out.alpha * kf.depth_target).abs()[dm].mean()
+                loss = loss + (1 - cfg.w_rgb) * (out.depth - out.alpha * target).abs()[dm].mean()
         return loss, out
 
     def _isotropy(self):
@@ -210,7 +248,7 @@ class S3POGS:
         mask = (rgb_mask & edge).float()
         losses = []
         for _ in range(iters):
-            out = self._render(T, grad=True, pose_delta=delta * lr_vec, exposure=expo)
+            out = self._render(T, grad=True, pose_delta=delta * lr_vec, exposure=expo, camera=self.cam_track)
             loss = (out.alpha.detach()[..., None] * (out.color - rgb).abs() * mask[..., None]).sum() / mask.sum().clamp(min=1)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -252,9 +290,8 @@ class S3POGS:
             T = T_cv
             iters = cfg.naive_track_iters
         if iters:
-            rgb, rgb_mask = _rgb_tensor(frame)
-            gray = frame.rgb.astype(np.float32).mean(-1) / 255.0
-            edge = torch.from_numpy(align.edge_mask(gray, cfg.grad_mask_factor))
+            rgb, rgb_mask = _rgb_tensor(frame, self.track_size)
+            edge = torch.from_numpy(align.edge_mask(rgb.numpy().mean(-1), cfg.grad_mask_factor))
             T_ref, expo, rs = self._refine(frame, T, iters, rgb, rgb_mask, edge)
             stats.update(rs)
             step = np.linalg.norm(T_ref[:3, 3] - T[:3, 3])
@@ -340,8 +377,9 @@ class S3POGS:
             hybrid, replaced = np.where(prior_valid, Dps, 0).astype(np.float32), prior_valid.copy()
         kf_id = len(self.keyframes)
         base = hybrid > 0
-        uncovered = base & ~valid_r
-        prob = np.where(uncovered, 1.0 / cfg.new_uncovered_downsample, 1.0 / cfg.new_downsample)
+        # upstream samples 1/64 of the hybrid pointmap; denser where the prior replaced the map (new or
+        # wrongly mapped surface), so a CPU budget of few iterations still resolves detail there
+        prob = np.where(replaced, 1.0 / cfg.new_replaced_downsample, 1.0 / cfg.new_downsample)
         n_new = self._insert(frame, hybrid, base, prob, T, kf_id)
         sky = (pf.conf < cfg.min_conf) & (D_p > 0) & ~valid_r
         n_sky = self._insert(frame, Dps, sky, np.full(sky.shape, 1.0 / cfg.new_downsample), T, kf_id, far=sky)
