@@ -41,3 +41,15 @@ def outdoor_seq(tmp_path_factory):
     cfg = GenerateConfig("outdoor", frames=4, seed=2, width=96, height=72, samples=4, denoise=False)
     generate(cfg, out, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def drive_tiny(tmp_path_factory):
+    """S3PO-GS' end-to-end sequence: 6 outdoor frames at 64x48."""
+    from synth.api import generate
+    from synth.config import GenerateConfig
+
+    out = tmp_path_factory.mktemp("drive") / "seq"
+    cfg = GenerateConfig("outdoor", frames=6, seed=4, width=64, height=48, samples=4, denoise=False)
+    generate(cfg, out, progress=False)
+    return out

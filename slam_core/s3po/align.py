@@ -23,9 +23,11 @@ def _patches(a: np.ndarray, p: int) -> np.ndarray:
     return a[:h, :w].reshape(h // p, p, w // p, p).swapaxes(1, 2).reshape(-1, p * p)
 
 
-def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: float = 1.0) -> ScaleAlignment:
+def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: float | None = None) -> ScaleAlignment:
     """Scale ``s`` such that ``s * D_p`` agrees with ``D_r`` (z-depth maps, [H, W]).
 
+    ``s0``: the starting scale; None = the median ratio D_r / D_p over the valid pixels (upstream
+    starts at 1, which needs the prior within 30% of the map's scale to keep any patch).
     Each iteration keeps the patches whose mean and std agree within ``patch_mean_tol`` /
     ``patch_std_tol`` (relative to the scaled prior), z-normalises both depths inside each kept patch,
     calls a pixel correct if the normalised depths differ by less than ``z_correct``, and sets
@@ -37,6 +39,9 @@ def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: fl
     full = V.mean(1) >= 0.9
     R, P, V = R[full], P[full], V[full].astype(np.float64)
     n_valid = max(1, int(valid.sum()))
+    if s0 is None:
+        ok = valid & (D_p > 0)
+        s0 = float(np.median(D_r[ok] / D_p[ok])) if ok.any() else 1.0
     s, it, frac, kept = float(s0), 0, 0.0, 0
     if len(R) == 0:
         return ScaleAlignment(s, 0, 0.0, 0, False)

@@ -56,7 +56,7 @@ class S3POConfig(SLAMConfig):
     # --- window mapping
     map_iters: int = 10               # per new keyframe (upstream: 10)
     map_iters_full: int = 60          # when the window first fills (upstream: 300)
-    map_views: int = 3                # views per iteration: the newest keyframe + random window / past ones (upstream: all + 2)
+    map_views: int = 2                # views per iteration: the newest keyframe + random window / past ones (upstream: all + 2)
     pose_window: int = 3              # the newest keyframes whose poses mapping optimises (lr x 0.5)
     w_iso: float = 10.0
     lr_means: float = 0.0016          # x the first frame's median depth

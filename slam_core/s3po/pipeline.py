@@ -119,14 +119,14 @@ class S3POGS:
             kf.lo = (rgb, mask, _resize_depth(kf.depth_target, self.opt_size))
         return kf.lo
 
-    def _geometry(self, T_world_cam, topk: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _geometry(self, T_world_cam, topk: int = 4, camera=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The map's surface seen from a pose, without the sky Gaussians (they would bleed their depth
         into the pixels along the skyline): mean depth [H, W], validity (opacity > 0.5), and the uids
         of the Gaussians that contribute (covisibility)."""
         solid = ~self.model.far
         T = torch.from_numpy(np.asarray(T_world_cam)).float()
         with torch.no_grad():
-            out = self.model.render(self.camera, T, subset=solid, topk=topk)
+            out = self.model.render(camera or self.camera, T, subset=solid, topk=topk)
         ids = out.topk_ids
         vis = torch.unique(ids[ids >= 0])
         valid = out.alpha.numpy() > self.cfg.solid_alpha
@@ -352,7 +352,7 @@ class S3POGS:
         stats: dict = {}
         if cfg.uses("scale-alignment"):
             prev_scale = self.keyframes[-1].scale
-            sa = align.patch_scale(d_r, D_p, valid_r & prior_valid, cfg, s0=1.0)
+            sa = align.patch_scale(d_r, D_p, valid_r & prior_valid, cfg)
             s = sa.scale
             if sa.correct_frac < cfg.min_correct_frac:
                 # fallback: the previous keyframe's rendered depth vs its prior depth in this batch
@@ -439,7 +439,7 @@ class S3POGS:
         uid = self.model.uid.numpy()
         for p in self.window:
             kf = self.keyframes[p]
-            _, _, kf.visible = self._geometry(kf.T_world_cam)
+            _, _, kf.visible = self._geometry(kf.T_world_cam, camera=self.cam_track)  # visibility only: half size
             counts += np.isin(uid, kf.visible)
         self.model.n_views = torch.from_numpy(counts)
         newest = {len(self.keyframes) - 1 - k for k in range(3)}

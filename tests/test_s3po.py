@@ -1,0 +1,193 @@
+"""S3PO-GS: its geometric pieces on constructed inputs, the trainable map, and short end-to-end runs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from slam_core.camera import PinholeCamera
+from slam_core.s3po import align
+from slam_core.s3po.config import S3POConfig
+from slam_core.s3po.model import TrainableGaussians
+from tests.conftest import run_cli
+
+FAST = ["--set", "init_iters=20", "--set", "map_iters=3", "--set", "map_iters_full=4", "--set", "color_refine_iters=5",
+        "--set", "naive_track_iters=4"]
+
+
+def _street_depth(h=120, w=160, seed=0):
+    """A depth map with structure: a slanted ground plane, a wall and boxes, plus texture in depth."""
+    rng = np.random.default_rng(seed)
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    D = np.where(v > h / 2, 2.0 * h / np.maximum(v - h / 2, 1), 30.0)
+    D = np.minimum(D, 30.0) + 3 * (u > w * 0.7) * (v < h * 0.8)
+    for _ in range(6):
+        x, y, s = rng.integers(0, w - 20), rng.integers(0, h - 20), rng.uniform(0.5, 2)
+        D[y:y + 20, x:x + 20] *= s
+    return D + 0.3 * np.sin(u / 3) * np.cos(v / 4)
+
+
+@pytest.mark.parametrize("true_s", [0.7, 1.0, 1.35])
+def test_patch_scale_recovers_the_scale_under_noise_and_outliers(true_s):
+    rng = np.random.default_rng(1)
+    D_r = _street_depth()
+    D_p = D_r / true_s * (1 + 0.01 * rng.normal(size=D_r.shape))
+    bad = rng.random(D_r.shape) < 0.1            # 10% wild pixels (flying pixels, wrong depth)
+    D_p[bad] *= rng.uniform(0.3, 3.0, bad.sum())
+    valid = np.ones_like(D_r, bool)
+    sa = align.patch_scale(D_r, D_p, valid, S3POConfig())
+    assert abs(sa.scale / true_s - 1) < 0.02, sa
+    assert sa.patches_kept > 10 and sa.correct_frac >= 0.01
+    # a naive global ratio of means is pulled away by the outliers
+    assert abs(D_r.mean() / D_p.mean() / true_s - 1) > abs(sa.scale / true_s - 1)
+
+
+def test_patch_scale_reports_failure_on_unrelated_depth():
+    rng = np.random.default_rng(2)
+    D_r = _street_depth()
+    D_p = rng.uniform(1, 30, D_r.shape)  # nothing in common
+    sa = align.patch_scale(D_r, D_p, np.ones_like(D_r, bool), S3POConfig())
+    assert sa.correct_frac < S3POConfig().min_correct_frac  # the caller falls back to matches
+
+
+def test_match_scale_fallback():
+    D_r = _street_depth()
+    uv = np.stack(np.meshgrid(np.arange(4, 160, 8), np.arange(4, 120, 8)), -1).reshape(-1, 2).astype(float)
+    s = align.match_scale(D_r, D_r / 1.25, uv, np.ones_like(D_r, bool))
+    assert s == pytest.approx(1.25, rel=1e-6)
+    assert align.match_scale(D_r, D_r, uv[:3], np.ones_like(D_r, bool)) is None  # too few matches
+
+
+def test_point_replacement():
+    D_r = np.full((4, 4), 10.0)
+    D_p = np.full((4, 4), 10.5)       # within 15%: the map's depth stays
+    D_p[0, 0] = 13.0                  # 23% off: replaced by the prior
+    rv = np.ones((4, 4), bool)
+    rv[1, 1] = False                  # the map renders nothing: the prior fills in
+    pv = np.ones((4, 4), bool)
+    pv[2, 2] = False                  # no confident prior: the map's depth stays
+    hybrid, replaced = align.point_replacement(D_r, D_p, rv, pv, 0.15)
+    assert hybrid[0, 0] == 13.0 and replaced[0, 0]
+    assert hybrid[1, 1] == 10.5 and replaced[1, 1]
+    assert hybrid[2, 2] == 10.0 and not replaced[2, 2]
+    assert hybrid[3, 3] == 10.0 and replaced.sum() == 2
+
+
+def test_lift_matches_gives_points_that_project_back():
+    cam = PinholeCamera(64, 48, 50.0, 52.0, 31.0, 24.5)
+    D = _street_depth(48, 64)
+    T = np.eye(4)
+    T[:3, 3] = [1.0, -2.0, 0.5]
+    uv = np.array([[3.0, 4.0], [40.0, 30.0], [60.0, 45.0]])
+    Pw, uv2 = align.lift_matches(uv, uv + 1, D, np.ones_like(D, bool), cam, T)
+    pc = Pw - T[:3, 3]
+    proj, z = cam.project(pc)
+    np.testing.assert_allclose(proj, uv, atol=1e-9)
+    np.testing.assert_allclose(z, D[uv[:, 1].astype(int), uv[:, 0].astype(int)])
+    np.testing.assert_allclose(uv2, uv + 1)
+
+
+def test_trainable_gaussians_keep_adam_state_aligned_through_edits():
+    tg = TrainableGaussians({"means": 0.01, "log_scales": 0.01, "quats": 0.01, "logit_opacity": 0.01, "colors": 0.01})
+    tg.add(np.arange(15, dtype=float).reshape(5, 3), np.full(5, 0.1), np.full((5, 3), 0.5), 0.5, kf=0)
+    loss = (tg.means * torch.arange(5.0)[:, None]).sum()
+    loss.backward()
+    tg.step()
+    st = tg.opt.state[tg.p["means"]]["exp_avg"].clone()
+    uid = tg.uid.clone()
+    tg.remove(torch.tensor([False, True, False, True, False]))
+    assert len(tg) == 3 and tg.uid.tolist() == uid[[0, 2, 4]].tolist()
+    np.testing.assert_allclose(tg.opt.state[tg.p["means"]]["exp_avg"].numpy(), st[[0, 2, 4]].numpy())
+    tg.add(np.zeros((2, 3)), np.full(2, 0.1), np.zeros((2, 3)), 0.5, kf=1)
+    assert len(tg) == 5 and tg.kf_birth.tolist() == [0, 0, 0, 1, 1] and len(set(tg.uid.tolist())) == 5
+    assert tg.opt.state[tg.p["means"]]["exp_avg"].shape == (5, 3)
+    assert float(tg.opt.state[tg.p["means"]]["exp_avg"][3:].abs().sum()) == 0
+
+
+def test_densify_clones_small_and_splits_large_hot_gaussians():
+    tg = TrainableGaussians({"means": 0.01, "log_scales": 0.01, "quats": 0.01, "logit_opacity": 0.01, "colors": 0.01})
+    tg.add(np.array([[0, 0, 5.0], [1, 0, 5.0], [2, 0, 5.0]]), np.array([0.01, 1.0, 0.01]), np.full((3, 3), 0.5), 0.5, 0)
+    tg.grad_accum[:] = torch.tensor([1.0, 1.0, 0.0])
+    tg.grad_count[:] = 1
+    cloned, split, pruned = tg.densify_and_prune(0.5, extent=10.0, min_opacity=0.005)
+    assert (cloned, split) == (1, 1)
+    assert len(tg) == 3 + 1 + 2 - 1  # + clone + two children - the split parent
+    s = tg.scales().detach().max(-1).values
+    assert float(s.max()) == pytest.approx(1.0 / 1.6, rel=1e-5)
+
+
+def test_config_rejects_unknown_parts():
+    from slam_core.slam.config import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown ablation"):
+        S3POConfig(ablate=("magic",))
+    assert not S3POConfig(baseline="naive").uses("scale-alignment")
+    assert not S3POConfig(ablate=("geometry-loss",)).uses("geometry-loss")
+    assert S3POConfig().uses("pnp")
+
+
+def test_s3po_end_to_end_with_ablations_and_baseline(drive_tiny, tmp_path):
+    out = tmp_path / "run"
+    r = run_cli("run", "s3po", "--data", drive_tiny, "--out", out, "--ablate", "scale-alignment", "--baseline", "naive",
+                "--quiet", "--json", *FAST)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(res) == {"S3PO-GS", "w/o scale-alignment", "naive"}
+    for name, m in res.items():
+        assert m["frames"] == 6 and np.isfinite(m["ate_rmse_m"]) and m["gaussians"] > 0, name
+    for sub in (out, out / "ablations" / "scale-alignment", out / "baselines" / "naive"):
+        for f in ("trajectory.txt", "keyframes.txt", "map.ply", "config.json", "timings.json", "tracking.json",
+                  "metrics.json"):
+            assert (sub / f).is_file(), (sub, f)
+        assert len((sub / "trajectory.txt").read_text().split("\n")) >= 6
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["system"] == "S3POConfig" and cfg["resolved_prior"] == "simulated:mast3r"
+    assert json.loads((out / "baselines" / "naive" / "config.json").read_text())["baseline"] == "naive"
+    assert "s_per_frame" not in res["S3PO-GS"] and res["S3PO-GS"]["ms_per_frame"] > 0
+    # the full system tracks the tiny drive: Sim(3) ATE within 10% of the path
+    assert res["S3PO-GS"]["ate_pct_path"] < 10.0
+
+
+class _NoMatchPrior:
+    """Wraps a prior and drops every match: PnP must fail and the run fall back, not crash."""
+
+    name = "no-matches"
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def predict(self, frames, pairs=()):
+        from slam_core.priors.base import Matches
+
+        b = self.inner.predict(frames, pairs)
+        z = np.zeros((0, 2), np.float32)
+        b.matches = {k: Matches(z, z, np.zeros(0, np.float32)) for k in b.matches}
+        return b
+
+
+def test_tracking_failure_falls_back_to_constant_velocity(drive_tiny):
+    from slam_core.data import open_sequence
+    from slam_core.priors import make_prior
+    from slam_core.s3po.pipeline import S3POGS
+
+    seq = open_sequence(drive_tiny)
+    cfg = S3POConfig(init_iters=10, map_iters=2, map_iters_full=2, color_refine_iters=0, refine_iters=0)
+    slam = S3POGS(cfg, seq.camera, _NoMatchPrior(make_prior("simulated:mast3r")))
+    slam.run_first(seq[0])
+    rs = [slam.step(seq[i]) for i in range(1, 4)]
+    assert all(r.status == "pnp-failed" for r in rs)
+    assert [e["event"] for e in slam.events if e["event"] == "pnp-failed"] == ["pnp-failed"] * 3
+    # constant velocity from a standing start: the pose stays
+    np.testing.assert_allclose(rs[0].T_world_cam, seq[0].T_world_cam, atol=1e-9)
+
+
+def test_s3po_bad_input_is_one_line(drive_tiny, tmp_path):
+    r = run_cli("run", "s3po", "--data", drive_tiny, "--out", tmp_path / "x", "--set", "ablate=warp-drive")
+    assert r.returncode == 2 and "unknown ablation" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("run", "s3po", "--data", drive_tiny, "--out", tmp_path / "y", "--baseline", "icp-append")
+    assert r.returncode == 2 and "one baseline" in r.stderr
+    r = run_cli("run", "s3po", "--data", tmp_path / "missing", "--out", tmp_path / "z")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
