@@ -37,6 +37,9 @@ def run_s3po(data, out, cfg: S3POConfig, progress: bool = True, evaluate: bool =
     summary = write_run(Path(out), seq, slam.results, slam.model.to_map(), cfg,
                         {"resolved_prior": spec, "resolved_features": "none", "variant": name or "full",
                          "data": str(data)}, slam.timings, wall, events=slam.events)
+    import resource
+
+    summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     summary["keyframes"] = len(slam.keyframes)
     summary["tracking_failures"] = sum(e["event"] == "pnp-failed" for e in slam.events)
     if evaluate and seq.has_groundtruth:
