@@ -155,24 +155,33 @@ def compare(measured: dict, baseline: dict, systems=None) -> list[str]:
     return out
 
 
-def measure(py: str, cfg: dict, systems: list[str], work: Path) -> tuple[dict, dict]:
-    seq = work / "seq"
+def sequence_for(py: str, cfg: dict, system: str, work: Path) -> Path:
+    """The generated sequence a system runs on: ``cfg["kinds"][system]`` (indoor for MonoEM-GS,
+    outdoor for S3PO-GS), else ``cfg["kind"]``; made once per kind in ``work``."""
+    kind = cfg.get("kinds", {}).get(system, cfg["kind"])
+    seq = work / ("seq" if kind == cfg["kind"] else f"seq-{kind}")
     if not (seq / "meta.json").is_file():
-        blendslam(py, "generate", cfg["kind"], "--frames", cfg["frames"], "--resolution", cfg["resolution"],
+        blendslam(py, "generate", kind, "--frames", cfg["frames"], "--resolution", cfg["resolution"],
                   "--samples", cfg["samples"], "--no-denoise", "--seed", cfg["seed"],
-                  "--surface-density", cfg["surface_density"], "--quiet", "--out", seq)
+                  "--surface-density", cfg.get("surface_density_by_kind", {}).get(kind, cfg["surface_density"]),
+                  "--quiet", "--out", seq)
+    return seq
+
+
+def measure(py: str, cfg: dict, systems: list[str], work: Path) -> tuple[dict, dict]:
     measured, notes = {}, {}
     for system in systems:
         if not system_available(py, system):
             notes[system] = "not in this checkout (blendslam run has no such system): skipped"
             continue
+        seq = sequence_for(py, cfg, system, work)
         run = work / f"run-{system}"
         sets = [a for k, v in cfg.get("set", {}).get(system, {}).items() for a in ("--set", f"{k}={json.dumps(v)}")]
         try:
             out = blendslam(py, "run", system, "--data", seq, "--out", run, *sets, "--quiet", "--json")
             table = json.loads(out.strip().splitlines()[-1])
             r = table.get(SYSTEM_NAMES[system]) or next(iter(table.values()))
-            keep = ("ate_rmse_m", "scale_error", "accuracy_m", "completion_m", "f1_20cm", "psnr", "miou", "gaussians",
+            keep = ("ate_rmse_m", "ate_pct_path", "scale_error", "accuracy_m", "completion_m", "f1_20cm", "psnr", "miou", "gaussians",
                     "lost")
             got = {k: float(r[k]) for k in keep if isinstance(r.get(k), (int, float))}
             got.update(import_and_check(py, run, work))

@@ -59,9 +59,10 @@ def test_compare_fails_on_a_doctored_baseline():
         else:
             problems = reg.compare(measured, doctored)
         assert len(problems) == 1 and problems[0].startswith(f"monoem: {metric} "), (metric, problems)
-    assert reg.compare({"monoem": {"error": "StepFailed: boom"}}, base) == ["monoem: failed: StepFailed: boom"]
-    assert reg.compare({}, base) == ["monoem: not measured (in the baseline)"]
-    assert reg.compare({}, base, systems=["s3po"]) == []  # only the systems asked for
+    assert reg.compare({"monoem": {"error": "StepFailed: boom"}}, base, systems=["monoem"]) == [
+        "monoem: failed: StepFailed: boom"]
+    assert reg.compare({}, base) == ["monoem: not measured (in the baseline)", "s3po: not measured (in the baseline)"]
+    assert reg.compare({}, base, systems=["monoem"]) == ["monoem: not measured (in the baseline)"]  # only those asked for
     assert reg.script_args(["blender", "-b", "--python", "x.py", "--", "--systems", "monoem"]) == ["--systems", "monoem"]
     assert reg.script_args(["x.py", "--json"]) == ["--json"]
 
@@ -69,13 +70,14 @@ def test_compare_fails_on_a_doctored_baseline():
 def test_regression_script_passes_as_plain_python_and_blender_style(tmp_path):
     work = tmp_path / "work"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    args = ["--systems", "monoem", "--work", str(work), "--json"]
+    args = ["--systems", "monoem,s3po", "--work", str(work), "--json"]
     p = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, env=env, timeout=900)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert out["regressions"] == [] and "PASS" in p.stdout
     got = out["measured"]["monoem"]
     assert got["imported_all"] == 1.0 and got["reprojection_px"] < 0.01 and got["reprojected"] > 10
+    assert out["measured"]["s3po"]["imported_all"] == 1.0 and out["measured"]["s3po"]["lost"] == 0
     # the same measurements fail against a doctored baseline
     reg = _load()
     doctored = json.loads(BASELINE.read_text())
@@ -86,4 +88,5 @@ def test_regression_script_passes_as_plain_python_and_blender_style(tmp_path):
     p = subprocess.run([sys.executable, "-c", BLENDER_LIKE, str(SCRIPT), *args], capture_output=True, text=True,
                        env=env_b, timeout=900)
     assert p.returncode == 0 and "PASS" in p.stdout, p.stdout[-3000:] + p.stderr[-2000:]
-    assert json.loads(p.stdout.strip().splitlines()[-1])["measured"]["monoem"]["imported_all"] == 1.0
+    measured_b = json.loads(p.stdout.strip().splitlines()[-1])["measured"]
+    assert measured_b["monoem"]["imported_all"] == 1.0 and measured_b["s3po"]["imported_all"] == 1.0
