@@ -141,8 +141,9 @@ class PnPResult:
 
 
 def pnp_ransac(points_world: np.ndarray, pixels: np.ndarray, camera: PinholeCamera, reprojection_error: float = 5.0,
-               iterations: int = 100, min_inliers: int = 6) -> PnPResult:
-    """cv2.solvePnPRansac with SQPnP (S3PO-GS' settings). points_world [N, 3], pixels [N, 2] (OpenCV)."""
+               iterations: int = 100, min_inliers: int = 6, refine: bool = True) -> PnPResult:
+    """cv2.solvePnPRansac with SQPnP (S3PO-GS' settings), then (``refine``) Levenberg-Marquardt on the
+    inliers' reprojection error. points_world [N, 3], pixels [N, 2] (OpenCV)."""
     import cv2
 
     P = np.ascontiguousarray(points_world, np.float64).reshape(-1, 3)
@@ -158,6 +159,11 @@ def pnp_ransac(points_world: np.ndarray, pixels: np.ndarray, camera: PinholeCame
                                              reprojectionError=reprojection_error, flags=cv2.SOLVEPNP_SQPNP)
     if not ok or inl is None or len(inl) < min_inliers:
         return fail
+    if refine:
+        # SQPnP minimises an object-space error, which favours poses nearer the points when the
+        # matches are noisy; Levenberg-Marquardt on the inliers' reprojection error removes that pull
+        ii = idx[inl.ravel()]
+        rvec, tvec = cv2.solvePnPRefineLM(P[ii], uv[ii], camera.K, None, rvec, tvec)
     R, _ = cv2.Rodrigues(rvec)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, tvec.ravel()

@@ -43,6 +43,7 @@ class S3POConfig(SLAMConfig):
     window_size: int = 8
     kf_cutoff: float = 0.3           # overlap coefficient below which a window keyframe is evicted
     # --- scale alignment and point replacement
+    align_reference: str = "keyframe"  # "frame" (upstream: at the new frame's tracked pose) or "keyframe"
     patch: int = 10
     align_iters: int = 4
     align_tol: float = 0.01
@@ -59,7 +60,8 @@ class S3POConfig(SLAMConfig):
     map_views: int = 2                # views per iteration: the newest keyframe + random window / past ones (upstream: all + 2)
     pose_window: int = 3              # the newest keyframes whose poses mapping optimises (lr x 0.5)
     w_iso: float = 10.0
-    lr_means: float = 0.0016          # x the first frame's median depth
+    lr_means: float = 0.00016         # x the first frame's median depth (3DGS; 10x more let the photometric loss push
+    #                                   Gaussians back along the rays, ~1.5% per keyframe, and scale alignment locked it in)
     lr_colors: float = 0.0025 * 4
     lr_opacity: float = 0.05
     lr_scales: float = 0.005

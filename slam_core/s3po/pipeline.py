@@ -360,7 +360,14 @@ class S3POGS:
         stats: dict = {}
         if cfg.uses("scale-alignment"):
             prev_scale = self.keyframes[-1].scale
-            sa = align.patch_scale(d_r, D_p, valid_r & prior_valid, cfg)
+            if cfg.align_reference == "keyframe":
+                # the adjacent keyframe's prediction in the same batch shares the batch's scale; its
+                # view is where the map is built and optimised, and no error of the new pose enters
+                pk, kf = batch.frames[0], self.keyframes[self.window[0]]
+                d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
+                sa = align.patch_scale(d_kf, pk.depth.astype(np.float64), v_kf & (pk.conf >= cfg.min_conf), cfg)
+            else:  # upstream: the new frame's prior depth against the depth rendered at its tracked pose
+                sa = align.patch_scale(d_r, D_p, valid_r & prior_valid, cfg)
             s = sa.scale
             if sa.correct_frac < cfg.min_correct_frac:
                 # fallback: the previous keyframe's rendered depth vs its prior depth in this batch
