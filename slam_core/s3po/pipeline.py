@@ -256,7 +256,11 @@ class S3POGS:
             losses.append(float(loss.detach()))
             with torch.no_grad():
                 tau = delta * lr_vec
-            T = _apply_delta(T, tau)
+            T_next = _apply_delta(T, tau)
+            if not np.isfinite(T_next).all():  # diverged: keep the last finite pose, the caller reverts
+                losses.append(float("inf"))
+                break
+            T = T_next
             with torch.no_grad():
                 delta.zero_()
             if float(tau.norm()) < cfg.refine_converged:
