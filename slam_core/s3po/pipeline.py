@@ -172,6 +172,14 @@ class S3POGS:
         return self.cfg.w_iso * (s - s.mean(-1, keepdim=True)).abs().mean()
 
     def _backward_and_step(self, loss, outs, extra_opt=None):
+        if not bool(torch.isfinite(loss)):
+            # a diverged view (a wild pose): skip the step rather than write NaN into the map
+            self.model.opt.zero_grad(set_to_none=True)
+            if extra_opt is not None:
+                extra_opt.zero_grad(set_to_none=True)
+            self.events.append({"frame": self.results[-1].index + 1 if self.results else 0, "event": "non-finite-loss",
+                                "action": "step skipped"})
+            return
         for o in outs:
             if o.projected is not None:
                 o.projected.means2d.retain_grad()
