@@ -184,7 +184,8 @@ class S3POGS:
             if o.projected is not None:
                 o.projected.means2d.retain_grad()
         loss.backward()
-        for prm in self.model.p.values():  # a degenerate Gaussian's NaN gradient must not reach the map
+        extra = [q for g in extra_opt.param_groups for q in g["params"]] if extra_opt is not None else []
+        for prm in [*self.model.p.values(), *extra]:  # a degenerate Gaussian's NaN gradient must not reach the map
             if prm.grad is not None:
                 torch.nan_to_num_(prm.grad, nan=0.0, posinf=0.0, neginf=0.0)
         for o in outs:
