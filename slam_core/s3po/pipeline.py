@@ -456,7 +456,9 @@ class S3POGS:
                 self._densify()
         for p, d in deltas.items():
             kf = self.keyframes[p]
-            kf.T_world_cam = _apply_delta(kf.T_world_cam, d * lr_scale)
+            T_new = _apply_delta(kf.T_world_cam, d * lr_scale)
+            if np.isfinite(T_new).all():
+                kf.T_world_cam = T_new
         for p in win:
             self.keyframes[p].exposure = self.keyframes[p].exposure.detach()
         self._tick("map_optimize", t0)
@@ -490,6 +492,9 @@ class S3POGS:
         batch = self.prior.predict([kf_frame, frame], pairs=[(0, 1)])
         self._tick("prior", t0)
         T, status, stats = self._track(frame, kf, batch)
+        if not np.isfinite(T).all():  # never render from (or store) a non-finite pose
+            T, status = self.results[-1].T_world_cam.copy(), "lost"
+            self.events.append({"frame": frame.index, "event": "non-finite-pose", "fallback": "previous pose"})
         t0 = time.perf_counter()
         d_r, valid_r, vis = self._geometry(T)
         is_kf, iou = self._is_keyframe(T, vis, kf)
