@@ -15,7 +15,6 @@ class ScaleAlignment:
     iterations: int
     correct_frac: float     # fraction of valid pixels voted "correct" in the last iteration
     patches_kept: int
-    fallback: bool          # the scale came from matches with the previous keyframe
 
 
 def _patches(a: np.ndarray, p: int) -> np.ndarray:
@@ -44,7 +43,7 @@ def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: fl
         s0 = float(np.median(D_r[ok] / D_p[ok])) if ok.any() else 1.0
     s, it, frac, kept = float(s0), 0, 0.0, 0
     if len(R) == 0:
-        return ScaleAlignment(s, 0, 0.0, 0, False)
+        return ScaleAlignment(s, 0, 0.0, 0)
     cnt = V.sum(1)
     mean = lambda X: (X * V).sum(1) / cnt  # noqa: E731
     mr, mp0 = mean(R), mean(P)
@@ -60,13 +59,13 @@ def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: fl
         c = correct_all & keep[:, None]
         frac = float(c.sum()) / n_valid
         if frac < cfg.min_correct_frac:
-            return ScaleAlignment(s, it, frac, kept, False)
+            return ScaleAlignment(s, it, frac, kept)
         s_new = float(R[c].mean() / P[c].mean())
         done = abs(s_new - s) < cfg.align_tol
         s = s_new
         if done:
             break
-    return ScaleAlignment(s, it, frac, kept, False)
+    return ScaleAlignment(s, it, frac, kept)
 
 
 def sample_nearest(img: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -37,7 +37,6 @@ class Keyframe:
     index: int
     T_world_cam: np.ndarray
     rgb: torch.Tensor                 # [H, W, 3] in [0, 1]
-    rgb_mask: torch.Tensor            # [H, W] bool (upstream's rgb boundary mask)
     depth_target: torch.Tensor        # [H, W] aligned prior depth; 0 = none
     exposure: torch.Tensor            # [2] (a, b)
     scale: float = 1.0
@@ -86,7 +85,6 @@ class S3POGS:
         self.events: list[dict] = []          # tracking failures and recoveries, for the log
         self._window_filled = False
         self._map_iter = 0
-        self._prev_frame = None
         self.bg = torch.tensor(cfg.render_background, dtype=torch.float32)
         # optimisation (tracking refinement, mapping) renders at opt_scale x the input resolution
         self.cam_opt = self._scaled_camera(cfg.map_scale)
@@ -219,8 +217,8 @@ class S3POGS:
         sky = (pf.conf < cfg.min_conf) & (pf.depth > 0)
         self._insert(frame, depth, conf_ok, 1.0 / cfg.init_downsample, T0, 0)
         self._insert(frame, depth, sky, 1.0 / cfg.new_downsample, T0, 0, far=sky)
-        rgb, rgb_mask = _rgb_tensor(frame)
-        kf = Keyframe(frame.index, T0.copy(), rgb, rgb_mask, torch.from_numpy(np.where(conf_ok, depth, 0.0)).float(),
+        rgb, _ = _rgb_tensor(frame)
+        kf = Keyframe(frame.index, T0.copy(), rgb, torch.from_numpy(np.where(conf_ok, depth, 0.0)).float(),
                       torch.zeros(2, requires_grad=True), 1.0, med)
         opt_exp = torch.optim.Adam([kf.exposure], lr=cfg.refine_lr_exposure)
         for it in range(1, cfg.init_iters + 1):
@@ -237,7 +235,6 @@ class S3POGS:
         self.model.n_views[torch.from_numpy(np.isin(self.model.uid.numpy(), kf.visible))] += 1
         r = FrameResult(frame.index, T0.copy(), "init", True, stats={"gaussians": len(self.model)})
         self.results.append(r)
-        self._prev_frame = frame
         return r
 
     # ---------------------------------------------------------------- tracking
@@ -415,10 +412,10 @@ class S3POGS:
         sky = (pf.conf < cfg.min_conf) & (D_p > 0) & ~valid_r
         n_sky = self._insert(frame, Dps, sky, np.full(sky.shape, 1.0 / cfg.new_downsample), T, kf_id, far=sky)
         stats.update(replaced=float(replaced.mean()), new_gaussians=n_new + n_sky)
-        rgb, rgb_mask = _rgb_tensor(frame)
+        rgb, _ = _rgb_tensor(frame)
         target = torch.from_numpy(np.where(prior_valid, Dps, 0.0)).float()
         med = float(np.median(hybrid[base])) if base.any() else self.keyframes[-1].median_depth
-        kf = Keyframe(frame.index, T.copy(), rgb, rgb_mask, target, torch.zeros(2), s, med)
+        kf = Keyframe(frame.index, T.copy(), rgb, target, torch.zeros(2), s, med)
         _, _, kf.visible = self._geometry(T)
         self.keyframes.append(kf)
         self._tick("map_insert", t0)
