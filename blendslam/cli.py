@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
@@ -248,6 +249,8 @@ def main(argv=None) -> int:
             print(f"contact sheet: {path}")
             return 0
     except BlendslamError as e:
+        if os.environ.get("BLENDSLAM_DEBUG"):
+            raise
         print(f"blendslam {a.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

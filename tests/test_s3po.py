@@ -184,6 +184,29 @@ def test_tracking_failure_falls_back_to_constant_velocity(drive_tiny):
     np.testing.assert_allclose(rs[0].T_world_cam, seq[0].T_world_cam, atol=1e-9)
 
 
+def test_constant_velocity_chain_stays_rigid():
+    """A tracker that keeps failing extrapolates pose after pose; round-off in R must not compound
+    (it once grew ~2.4x per frame until the poses overflowed, 40 frames into the naive baseline)."""
+    from slam_core.geometry.rotations import matrix_from_quat_wxyz, nearest_rotation
+    from slam_core.s3po.pipeline import S3POGS
+    from slam_core.slam.results import FrameResult
+
+    R = matrix_from_quat_wxyz(np.array([0.99, 0.05, -0.1, 0.02]) / np.linalg.norm([0.99, 0.05, -0.1, 0.02]))
+    np.testing.assert_allclose(nearest_rotation(R * 1.01 + 1e-4), R, atol=2e-4)
+    slam = S3POGS(S3POConfig(), PinholeCamera(64, 48, 100.0, 100.0, 32.0, 24.0), prior=None)
+    Ta, Tb = np.eye(4), np.eye(4)
+    Tb[:3, :3], Tb[:3, 3] = R @ (np.eye(3) + 1e-7 * np.ones((3, 3))), (0.8, 0.0, 0.05)   # slightly off SO(3)
+    slam.results = [FrameResult(0, Ta, "init", True), FrameResult(1, Tb, "tracked", False)]
+    for i in range(2, 300):
+        slam.results.append(FrameResult(i, slam._constant_velocity(), "pnp-failed", False))
+    T = slam.results[-1].T_world_cam
+    assert np.isfinite(T).all()
+    np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9)
+    # a constant screw motion: every step is the first one
+    step = np.linalg.inv(slam.results[-2].T_world_cam) @ T
+    np.testing.assert_allclose(step, np.linalg.inv(Ta) @ slam.results[1].T_world_cam, atol=1e-5)
+
+
 def test_s3po_bad_input_is_one_line(drive_tiny, tmp_path):
     r = run_cli("run", "s3po", "--data", drive_tiny, "--out", tmp_path / "x", "--set", "ablate=warp-drive")
     assert r.returncode == 2 and "unknown ablation" in r.stderr and "Traceback" not in r.stderr

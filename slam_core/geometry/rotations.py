@@ -72,3 +72,12 @@ def look_at_rotation(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0,
         c, s = np.cos(roll), np.sin(roll)
         R = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return R
+
+
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation closest to a 3x3 matrix in the Frobenius norm (SVD, det +1). Composing poses
+    (a constant-velocity chain, repeated left updates) lets round-off grow geometrically; this
+    keeps R^T the inverse of R."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, np.float64))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt

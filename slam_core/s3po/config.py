@@ -43,7 +43,10 @@ class S3POConfig(SLAMConfig):
     window_size: int = 8
     kf_cutoff: float = 0.3           # overlap coefficient below which a window keyframe is evicted
     # --- scale alignment and point replacement
-    align_reference: str = "keyframe"  # "frame" (upstream: at the new frame's tracked pose) or "keyframe"
+    align_reference: str = "keyframe"  # the depth the new batch's prior is scaled to: "frame" (upstream: rendered at
+    #                                    the new frame's tracked pose), "keyframe" (rendered at the adjacent keyframe,
+    #                                    whose prediction is in the same batch) or "keyframe-target" (that keyframe's
+    #                                    aligned prior depth, the map's geometry target there)
     patch: int = 10
     align_iters: int = 4
     align_tol: float = 0.01
@@ -91,6 +94,8 @@ class S3POConfig(SLAMConfig):
         bad = [a for a in self.ablate if a not in ABLATIONS]
         if bad:
             raise ConfigError(f"unknown ablation(s) {', '.join(bad)} ({', '.join(ABLATIONS)})")
+        if self.align_reference not in ("frame", "keyframe", "keyframe-target"):
+            raise ConfigError(f"unknown align_reference {self.align_reference!r} (frame, keyframe, keyframe-target)")
         if self.baseline not in ("", "naive"):
             raise ConfigError(f"unknown S3PO-GS baseline {self.baseline!r} (naive)")
 

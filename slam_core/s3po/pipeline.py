@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from slam_core.geometry.lie import se3_exp
+from slam_core.geometry.rotations import nearest_rotation
 from slam_core.registration import pnp_ransac
 from slam_core.s3po import align
 from slam_core.s3po.config import S3POConfig
@@ -26,10 +27,19 @@ def _inv(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """T with its rotation made orthonormal again (``_inv`` relies on R^T = R^-1: without this, the
+    constant-velocity chain of a tracker that keeps failing amplified round-off ~2.4x per frame
+    until the poses overflowed)."""
+    out = np.array(T, np.float64)
+    out[:3, :3] = nearest_rotation(out[:3, :3])
+    return out
+
+
 def _apply_delta(T_world_cam: np.ndarray, delta: torch.Tensor) -> np.ndarray:
     """T_cam_world <- Exp(delta) @ T_cam_world (the rasterizer's left perturbation)."""
     E = se3_exp(delta.detach().double()).numpy()
-    return _inv(E @ _inv(T_world_cam))
+    return _rigid(_inv(E @ _inv(T_world_cam)))
 
 
 @dataclass
@@ -241,7 +251,7 @@ class S3POGS:
     def _constant_velocity(self) -> np.ndarray:
         if len(self.results) >= 2:
             Ta, Tb = self.results[-2].T_world_cam, self.results[-1].T_world_cam
-            return Tb @ (_inv(Ta) @ Tb)
+            return _rigid(Tb @ (_inv(Ta) @ Tb))
         return self.results[-1].T_world_cam.copy()
 
     def _refine(self, frame, T_init: np.ndarray, iters: int, rgb, rgb_mask, edge) -> tuple[np.ndarray, torch.Tensor, dict]:
@@ -320,7 +330,8 @@ class S3POGS:
                 rs["photo_loss"] > 1.5 * rs["photo_loss0"])
             if diverged:
                 self.events.append({"frame": frame.index, "event": "refinement-diverged", "step_m": float(step),
-                                    "fallback": "pnp" if status == "tracked" else "constant-velocity"})
+                                    "fallback": "pnp" if cfg.uses("pnp") and status == "tracked" else
+                                    "constant-velocity"})
                 stats["refine_reverted"] = True
             else:
                 T = T_ref
@@ -373,11 +384,19 @@ class S3POGS:
         stats: dict = {}
         if cfg.uses("scale-alignment"):
             prev_scale = self.keyframes[-1].scale
-            if cfg.align_reference == "keyframe":
+            if cfg.align_reference in ("keyframe", "keyframe-target"):
                 # the adjacent keyframe's prediction in the same batch shares the batch's scale; its
                 # view is where the map is built and optimised, and no error of the new pose enters
                 pk, kf = batch.frames[0], self.keyframes[self.window[0]]
-                d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
+                if cfg.align_reference == "keyframe":
+                    d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
+                else:
+                    # the depth the map was built to at that keyframe (its aligned prior, the geometry
+                    # loss's target) rather than the depth the map renders there: composited depth reads
+                    # 0.3-0.6% short of the Gaussians' surface (front Gaussians take the transmittance
+                    # first), and aligning to it compounds that keyframe after keyframe
+                    d_kf = kf.depth_target.numpy().astype(np.float64)
+                    v_kf = d_kf > 0
                 sa = align.patch_scale(d_kf, pk.depth.astype(np.float64), v_kf & (pk.conf >= cfg.min_conf), cfg)
             else:  # upstream: the new frame's prior depth against the depth rendered at its tracked pose
                 sa = align.patch_scale(d_r, D_p, valid_r & prior_valid, cfg)
