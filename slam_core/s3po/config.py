@@ -43,7 +43,7 @@ class S3POConfig(SLAMConfig):
     window_size: int = 8
     kf_cutoff: float = 0.3           # overlap coefficient below which a window keyframe is evicted
     # --- scale alignment and point replacement
-    align_reference: str = "keyframe"  # the depth the new batch's prior is scaled to: "frame" (upstream: rendered at
+    align_reference: str = "keyframe-target"  # the depth the new batch's prior is scaled to: "frame" (upstream: rendered at
     #                                    the new frame's tracked pose), "keyframe" (rendered at the adjacent keyframe,
     #                                    whose prediction is in the same batch) or "keyframe-target" (that keyframe's
     #                                    aligned prior depth, the map's geometry target there)

@@ -405,7 +405,11 @@ class S3POGS:
                 # fallback: the previous keyframe's rendered depth vs its prior depth in this batch
                 pk = batch.frames[0]
                 kf = self.keyframes[-1]
-                d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
+                if cfg.align_reference == "keyframe-target":
+                    d_kf = kf.depth_target.numpy().astype(np.float64)
+                    v_kf = d_kf > 0
+                else:
+                    d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
                 m = batch.matches[(0, 1)]
                 s_fb = align.match_scale(d_kf, pk.depth, m.uv_a, v_kf & (pk.conf >= cfg.min_conf))
                 s = s_fb if s_fb is not None else prev_scale
