@@ -95,6 +95,7 @@ class S3POGS:
         self.events: list[dict] = []          # tracking failures and recoveries, for the log
         self._window_filled = False
         self._map_iter = 0
+        self._kf_frames: dict = {}            # frame index -> frame, for the window keyframes (prior batches)
         self.bg = torch.tensor(cfg.render_background, dtype=torch.float32)
         # optimisation (tracking refinement, mapping) renders at opt_scale x the input resolution
         self.cam_opt = self._scaled_camera(cfg.map_scale)
@@ -506,6 +507,10 @@ class S3POGS:
     # ---------------------------------------------------------------- the per-frame step
     def step(self, frame) -> FrameResult:
         cfg = self.cfg
+        if not self.keyframes:
+            from slam_core.errors import BlendslamError
+
+            raise BlendslamError("S3PO-GS: step() before run_first() (no map to track against)")
         t0 = time.perf_counter()
         kf = self.keyframes[self.window[0]]
         kf_frame = self._kf_frames[kf.index]
