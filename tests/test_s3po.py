@@ -124,6 +124,10 @@ def test_config_rejects_unknown_parts():
 
     with pytest.raises(ConfigError, match="unknown ablation"):
         S3POConfig(ablate=("magic",))
+    with pytest.raises(ConfigError, match="unknown align_reference"):
+        S3POConfig(align_reference="rendered")
+    with pytest.raises(ConfigError, match="unknown lift_depth"):
+        S3POConfig(lift_depth="prior")
     assert not S3POConfig(baseline="naive").uses("scale-alignment")
     assert not S3POConfig(ablate=("geometry-loss",)).uses("geometry-loss")
     assert S3POConfig().uses("pnp")
@@ -182,6 +186,28 @@ def test_tracking_failure_falls_back_to_constant_velocity(drive_tiny):
     assert [e["event"] for e in slam.events if e["event"] == "pnp-failed"] == ["pnp-failed"] * 3
     # constant velocity from a standing start: the pose stays
     np.testing.assert_allclose(rs[0].T_world_cam, seq[0].T_world_cam, atol=1e-9)
+
+
+@pytest.mark.parametrize("over", [{}, {"align_reference": "keyframe"}, {"align_reference": "frame"},
+                                  {"lift_depth": "hybrid"}])
+def test_alignment_references_and_hybrid_lifting_track(drive_tiny, over):
+    from slam_core.data import open_sequence
+    from slam_core.priors import make_prior
+    from slam_core.s3po.pipeline import S3POGS
+
+    seq = open_sequence(drive_tiny)
+    cfg = S3POConfig(init_iters=20, map_iters=2, map_iters_full=2, color_refine_iters=0, kf_min_translation=0.01,
+                     kf_translation=0.02, pnp_min_inliers=6, **over)
+    slam = S3POGS(cfg, seq.camera, make_prior("simulated:mast3r"))
+    slam.run_first(seq[0])
+    rs = [slam.step(seq[i]) for i in range(1, len(seq))]
+    assert all(np.isfinite(r.T_world_cam).all() for r in rs)
+    scales = [r.stats["scale"] for r in rs if "scale" in r.stats]
+    assert scales and all(0.5 < s_ < 2.0 for s_ in scales)   # the prior's per-batch scale is within ~10-30%
+    # the camera moved forward as the ground truth did (within 50% of the distance over the tiny drive)
+    d_est = np.linalg.norm(rs[-1].T_world_cam[:3, 3] - seq[0].T_world_cam[:3, 3])
+    d_gt = np.linalg.norm(seq[len(seq) - 1].T_world_cam[:3, 3] - seq[0].T_world_cam[:3, 3])
+    assert 0.5 * d_gt < d_est < 1.5 * d_gt
 
 
 def test_constant_velocity_chain_stays_rigid():

@@ -29,6 +29,9 @@ class S3POConfig(SLAMConfig):
     pnp_reproj_px: float = 5.0
     pnp_min_inliers: int = 20        # upstream: 6 (the solver minimum); fewer inliers = tracking failure
     match_min_conf: float = 0.0
+    lift_depth: str = "render"       # matches lift with the depth the map renders at the keyframe; "hybrid": where
+    #                                  it renders no solid surface, with the keyframe's aligned prior depth (always
+    #                                  done when fewer than 2 x pnp_min_inliers lift)
     refine_iters: int = 5            # photometric refinement after PnP (paper: ~5 suffice; upstream budget 100)
     refine_lr_rot: float = 0.003
     refine_lr_trans: float = 0.001
@@ -96,6 +99,8 @@ class S3POConfig(SLAMConfig):
             raise ConfigError(f"unknown ablation(s) {', '.join(bad)} ({', '.join(ABLATIONS)})")
         if self.align_reference not in ("frame", "keyframe", "keyframe-target"):
             raise ConfigError(f"unknown align_reference {self.align_reference!r} (frame, keyframe, keyframe-target)")
+        if self.lift_depth not in ("render", "hybrid"):
+            raise ConfigError(f"unknown lift_depth {self.lift_depth!r} (render, hybrid)")
         if self.baseline not in ("", "naive"):
             raise ConfigError(f"unknown S3PO-GS baseline {self.baseline!r} (naive)")
 

@@ -299,9 +299,10 @@ class S3POGS:
             m = batch.matches[(0, 1)]
             keep = m.conf >= cfg.match_min_conf
             Pw, uv = align.lift_matches(m.uv_a[keep], m.uv_b[keep], d_kf, valid_kf, self.camera, kf.T_world_cam)
-            if len(Pw) < 2 * cfg.pnp_min_inliers:
-                # the map renders too little solid surface here (a young or sparse map): where it has
-                # none, lift with the keyframe's prior depth as aligned to the map's scale
+            if cfg.lift_depth == "hybrid" or len(Pw) < 2 * cfg.pnp_min_inliers:
+                # the map renders too little solid surface here (a young or sparse map), or always with
+                # lift_depth=hybrid: where it has none, lift with the keyframe's prior depth as aligned to
+                # the map's scale
                 target = kf.depth_target.numpy()
                 d_mix = np.where(valid_kf, d_kf, target)
                 Pw, uv = align.lift_matches(m.uv_a[keep], m.uv_b[keep], d_mix, valid_kf | (target > 0), self.camera,
