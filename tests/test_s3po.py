@@ -189,8 +189,8 @@ def test_tracking_failure_falls_back_to_constant_velocity(drive_tiny):
 
 
 @pytest.mark.parametrize("over", [{}, {"align_reference": "keyframe"}, {"align_reference": "frame"},
-                                  {"lift_depth": "hybrid"}])
-def test_alignment_references_and_hybrid_lifting_track(drive_tiny, over):
+                                  {"lift_depth": "render"}])
+def test_alignment_references_and_lifting_depths_track(drive_tiny, over):
     from slam_core.data import open_sequence
     from slam_core.priors import make_prior
     from slam_core.s3po.pipeline import S3POGS

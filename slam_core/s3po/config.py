@@ -29,9 +29,9 @@ class S3POConfig(SLAMConfig):
     pnp_reproj_px: float = 5.0
     pnp_min_inliers: int = 20        # upstream: 6 (the solver minimum); fewer inliers = tracking failure
     match_min_conf: float = 0.0
-    lift_depth: str = "render"       # matches lift with the depth the map renders at the keyframe; "hybrid": where
-    #                                  it renders no solid surface, with the keyframe's aligned prior depth (always
-    #                                  done when fewer than 2 x pnp_min_inliers lift)
+    lift_depth: str = "hybrid"       # matches lift with the depth the map renders at the keyframe and, where it
+    #                                  renders no solid surface, the keyframe's aligned prior depth; "render": rendered
+    #                                  depth only (the prior's fills in only when fewer than 2 x pnp_min_inliers lift)
     refine_iters: int = 5            # photometric refinement after PnP (paper: ~5 suffice; upstream budget 100)
     refine_lr_rot: float = 0.003
     refine_lr_trans: float = 0.001
