@@ -298,16 +298,18 @@ class S3POGS:
             d_kf, valid_kf, _ = self._geometry(kf.T_world_cam, topk=1)
             m = batch.matches[(0, 1)]
             keep = m.conf >= cfg.match_min_conf
-            Pw, uv = align.lift_matches(m.uv_a[keep], m.uv_b[keep], d_kf, valid_kf, self.camera, kf.T_world_cam)
-            if cfg.lift_depth == "hybrid" or len(Pw) < 2 * cfg.pnp_min_inliers:
-                # the map renders too little solid surface here (a young or sparse map), or always with
-                # lift_depth=hybrid: where it has none, lift with the keyframe's prior depth as aligned to
-                # the map's scale
+            Pw = uv = None
+            if cfg.lift_depth == "render":
+                Pw, uv = align.lift_matches(m.uv_a[keep], m.uv_b[keep], d_kf, valid_kf, self.camera, kf.T_world_cam)
+            if Pw is None or len(Pw) < 2 * cfg.pnp_min_inliers:
+                # hybrid (default), or the map renders too little solid surface here (a young or sparse
+                # map): where it has none, lift with the keyframe's prior depth as aligned to the map's scale
+                if Pw is not None:
+                    stats["lifted_from_prior"] = True   # render-only lifting fell back
                 target = kf.depth_target.numpy()
                 d_mix = np.where(valid_kf, d_kf, target)
                 Pw, uv = align.lift_matches(m.uv_a[keep], m.uv_b[keep], d_mix, valid_kf | (target > 0), self.camera,
                                             kf.T_world_cam)
-                stats["lifted_from_prior"] = True
             t0 = self._tick("track_render", t0)
             res = pnp_ransac(Pw, uv, self.camera, cfg.pnp_reproj_px, cfg.pnp_iterations, cfg.pnp_min_inliers)
             t0 = self._tick("track_pnp", t0)
@@ -376,6 +378,18 @@ class S3POGS:
         return False
 
     # ---------------------------------------------------------------- mapping
+    def _reference_depth(self, kf: Keyframe) -> tuple[np.ndarray, np.ndarray]:
+        """The map's depth at a keyframe as scale alignment's reference, and its validity. Default
+        (keyframe-target): the depth the map was built to there (its aligned prior, the geometry loss's
+        target) rather than the depth it renders: composited depth reads 0.3-0.6% short of the
+        Gaussians' surface (front Gaussians take the transmittance first), and aligning to it
+        compounds that keyframe after keyframe."""
+        if self.cfg.align_reference == "keyframe-target":
+            d = kf.depth_target.numpy().astype(np.float64)
+            return d, d > 0
+        d, valid, _ = self._geometry(kf.T_world_cam, topk=1)
+        return d, valid
+
     def _new_keyframe(self, frame, T, batch, d_r, valid_r) -> dict:
         """Scale-align the prior depth, build the hybrid pointmap, insert Gaussians, add the keyframe."""
         cfg = self.cfg
@@ -390,28 +404,16 @@ class S3POGS:
                 # the adjacent keyframe's prediction in the same batch shares the batch's scale; its
                 # view is where the map is built and optimised, and no error of the new pose enters
                 pk, kf = batch.frames[0], self.keyframes[self.window[0]]
-                if cfg.align_reference == "keyframe":
-                    d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
-                else:
-                    # the depth the map was built to at that keyframe (its aligned prior, the geometry
-                    # loss's target) rather than the depth the map renders there: composited depth reads
-                    # 0.3-0.6% short of the Gaussians' surface (front Gaussians take the transmittance
-                    # first), and aligning to it compounds that keyframe after keyframe
-                    d_kf = kf.depth_target.numpy().astype(np.float64)
-                    v_kf = d_kf > 0
+                d_kf, v_kf = self._reference_depth(kf)
                 sa = align.patch_scale(d_kf, pk.depth.astype(np.float64), v_kf & (pk.conf >= cfg.min_conf), cfg)
             else:  # upstream: the new frame's prior depth against the depth rendered at its tracked pose
                 sa = align.patch_scale(d_r, D_p, valid_r & prior_valid, cfg)
             s = sa.scale
             if sa.correct_frac < cfg.min_correct_frac:
-                # fallback: the previous keyframe's rendered depth vs its prior depth in this batch
+                # fallback: the map's depth at the previous keyframe vs its prior depth in this batch
                 pk = batch.frames[0]
                 kf = self.keyframes[-1]
-                if cfg.align_reference == "keyframe-target":
-                    d_kf = kf.depth_target.numpy().astype(np.float64)
-                    v_kf = d_kf > 0
-                else:
-                    d_kf, v_kf, _ = self._geometry(kf.T_world_cam, topk=1)
+                d_kf, v_kf = self._reference_depth(kf)
                 m = batch.matches[(0, 1)]
                 s_fb = align.match_scale(d_kf, pk.depth, m.uv_a, v_kf & (pk.conf >= cfg.min_conf))
                 s = s_fb if s_fb is not None else prev_scale
