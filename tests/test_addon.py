@@ -534,3 +534,25 @@ def test_blender_import_writes_a_blend_and_a_preview(synthetic_run, tmp_path):
     bad = run_cli("blender", "import", "--run", tmp_path / "nothing", "--out", tmp_path / "x.blend")
     assert bad.returncode == 2 and bad.stderr.strip() == f"blendslam blender: error: {tmp_path / 'nothing'}: run folder not found"
     assert not (tmp_path / "x.blend").exists()
+
+
+def test_run_slam_from_the_panel_needs_no_build_tool_on_the_path(addon_zip, drive_tiny, tmp_path):
+    """Run SLAM (S3PO-GS, the rasterizer's heaviest user) from the installed add-on with PATH = an empty
+    folder: no ninja, no compiler; the job's subprocess imports the prebuilt rasterizer."""
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender_user"), "HOME": str(tmp_path),
+           "PATH": str(empty)}
+    env.pop("BLENDSLAM_PYTHON", None)
+    env.pop("CXX", None)
+    run = tmp_path / "run"
+    p = subprocess.run([sys.executable, str(ROOT / "tests" / "addon_run_slam.py"), str(addon_zip), str(drive_tiny),
+                        str(run), "s3po"], capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, p.stdout[-2000:] + p.stderr[-2000:]
+    out = json.loads(line[7:])
+    assert out["ninja_on_path"] is None and out["cxx_on_path"] is None and out["path"] == str(empty)
+    assert out["result"] == ["FINISHED"], out
+    assert {"map", "trajectory"} <= set(out["parts"]), out
+    assert {"map.ply", "trajectory.txt"} <= set(out["run_files"])
+    assert p.returncode == 0
