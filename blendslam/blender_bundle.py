@@ -47,14 +47,15 @@ def blender_camera_params(camera) -> dict:
     sensor_fit HORIZONTAL, sensor width S: fx = lens / S * W, cx = W/2 - 0.5 - shift_x * W,
     cy = H/2 - 0.5 + shift_y * W (docs/conventions.md).
     """
-    if abs(camera.fx - camera.fy) > 1e-3 * camera.fx:
-        raise BlendslamError(f"Blender cameras have square pixels; this camera has fx {camera.fx:.3f} != fy {camera.fy:.3f}")
-    sensor = 36.0
+    from slam_core.geometry.conventions import blender_camera_from_intrinsics
+
+    try:
+        params = blender_camera_from_intrinsics(camera)
+    except ValueError as e:
+        raise BlendslamError(str(e)) from None
+    params.pop("sensor_fit")
     return {"width": int(camera.width), "height": int(camera.height), "fx": float(camera.fx), "fy": float(camera.fy),
-            "cx": float(camera.cx), "cy": float(camera.cy), "sensor_width": sensor,
-            "lens": float(camera.fx * sensor / camera.width),
-            "shift_x": float((camera.width / 2 - 0.5 - camera.cx) / camera.width),
-            "shift_y": float((camera.cy - (camera.height / 2 - 0.5)) / camera.width)}
+            "cx": float(camera.cx), "cy": float(camera.cy), **params}
 
 
 def blender_matrices(T_world_cam: np.ndarray) -> np.ndarray:
@@ -69,7 +70,7 @@ def frustum_points(T_world_cam: np.ndarray, camera, depth: float) -> np.ndarray:
     """[K, 5, 3]: each camera's centre and its image corners (pixel edges) at planar ``depth``."""
     u = np.array([-0.5, camera.width - 0.5, camera.width - 0.5, -0.5])
     v = np.array([-0.5, -0.5, camera.height - 0.5, camera.height - 0.5])
-    corners = np.stack([(u - camera.cx) / camera.fx * depth, (v - camera.cy) / camera.fy * depth, np.full(4, depth)], 1)
+    corners = camera.unproject(np.stack([u, v], 1), np.full(4, float(depth)))
     local = np.concatenate([np.zeros((1, 3)), corners])                    # [5, 3] camera frame (OpenCV)
     return np.einsum("kij,pj->kpi", T_world_cam[:, :3, :3], local) + T_world_cam[:, None, :3, 3]
 

@@ -21,12 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from slam_core.errors import BlendslamError
+from slam_core.geometry.poses import transform_points
 
 
 def overview_pose(points: np.ndarray, hfov_deg: float, aspect: float, azimuth_deg: float = -35.0,
                   elevation_deg: float = 55.0) -> tuple[np.ndarray, float]:
     """T_world_cam (OpenCV) of a camera looking down at ``points`` [N, 3] so they fit, and its distance."""
-    from slam_core.geometry.conventions import make_pose
+    from slam_core.geometry.poses import make_pose
     from slam_core.geometry.rotations import look_at_rotation
 
     lo, hi = np.percentile(points, 2, axis=0), np.percentile(points, 98, axis=0)
@@ -114,7 +115,7 @@ def build_blend(run, out_blend, data=None, preview=None, resolution: tuple[int, 
         # frame the reconstruction and its path (in the world they were imported into)
         M = np.array(run_objects(runkey, "map")[0].matrix_world)
         est = np.concatenate([b.means.astype(np.float64), b.camera_matrix_world[:, :3, 3]])
-        frame_pts = est @ M[:3, :3].T + M[:3, 3]
+        frame_pts = transform_points(M, est)
         if len(frame_pts) == 0:
             raise BlendslamError(f"{run}: nothing to render (no Gaussians, no trajectory)")
         hfov = 50.0

@@ -10,6 +10,9 @@ import sys
 import numpy as np
 
 from slam_core.errors import BlendslamError
+from slam_core.monoem.config import BASELINES as MONOEM_BASELINES
+from slam_core.s3po.config import ABLATIONS
+from slam_core.s3po.config import BASELINES as S3PO_BASELINES
 
 
 class _Parser(argparse.ArgumentParser):
@@ -59,10 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="run folder")
     r.add_argument("--prior", default="auto", help="auto | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
     r.add_argument("--features", default="auto", help="auto | labels | dinov3 | none")
-    r.add_argument("--baseline", action="append", choices=["naive", "icp-append"], default=None,
+    r.add_argument("--baseline", action="append", choices=sorted({*MONOEM_BASELINES, *S3PO_BASELINES}), default=None,
                    help="also run a baseline (repeatable; monoem: naive, icp-append; s3po: naive), evaluated side by side")
     r.add_argument("--ablate", action="append", default=None,
-                   choices=["scale-alignment", "point-replacement", "geometry-loss", "pose-refinement"],
+                   choices=list(ABLATIONS),
                    help="s3po: also run the system without this component (repeatable), evaluated side by side")
     r.add_argument("--frames", type=int, default=0, help="only the first N frames")
     r.add_argument("--seed", type=int, default=0)
@@ -115,7 +118,7 @@ def _run(a) -> int:
         from slam_core.s3po.config import S3POConfig
         from slam_core.s3po.run import run_variants
 
-        if set(a.baseline or []) - {"naive"}:
+        if set(a.baseline or []) - set(S3PO_BASELINES):
             raise BlendslamError("s3po has one baseline: --baseline naive (MonoGS with the prior's unaligned pointmaps)")
         feats = "none" if a.features == "auto" else a.features
         cfg = S3POConfig.from_overrides({**common, "features": feats, **sets})

@@ -66,11 +66,16 @@ class PinholeCamera:
         """u, v of every pixel centre, each [H, W]."""
         return np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
 
+    def unproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Pixels [..., 2] at planar depth z [...] -> camera-frame points [..., 3] (the inverse of
+        :meth:`project`; the dtype of ``uv`` and ``z`` is kept)."""
+        uv = np.asarray(uv)
+        return np.stack([(uv[..., 0] - self.cx) / self.fx * z, (uv[..., 1] - self.cy) / self.fy * z, z], axis=-1)
+
     def backproject_depth(self, depth: np.ndarray) -> np.ndarray:
         """Planar depth z [H, W] -> camera-frame points [H, W, 3] (z = depth; invalid pixels give 0)."""
         u, v = self.pixel_grid()
-        z = np.asarray(depth, dtype=np.float64)
-        return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
+        return self.unproject(np.stack([u, v], axis=-1), np.asarray(depth, dtype=np.float64))
 
     def project(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame points [..., 3] -> pixels [..., 2] and depth z [...] (no visibility test)."""

@@ -130,7 +130,7 @@ class GaussianMap:
     def surface_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Points standing for the surface each Gaussian spans: its mean and 8 points at one sigma
         along its two largest axes. Returns (points [9N, 3], normals [9N, 3], colours [9N, 3])."""
-        from slam_core.raster.project import quat_to_rotmat
+        from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
         if len(self) == 0:
             z = np.zeros((0, 3))

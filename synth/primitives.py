@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slam_core.geometry.poses import transform_points
+
 
 @dataclass
 class TriMesh:
@@ -23,7 +25,7 @@ class TriMesh:
         return TriMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64))
 
     def transformed(self, T: np.ndarray) -> "TriMesh":
-        v = self.vertices @ T[:3, :3].T + T[:3, 3]
+        v = transform_points(T, self.vertices)
         return TriMesh(v, self.triangles.copy(), self.material.copy())
 
     @staticmethod

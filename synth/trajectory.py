@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_core.errors import BlendslamError
-from slam_core.geometry.conventions import make_pose
+from slam_core.geometry.poses import make_pose
 from slam_core.geometry.rotations import look_at_rotation
 from synth.layout import SceneLayout
 

@@ -44,7 +44,28 @@ def test_blender_conversion_is_an_involution_and_flips_y_z():
     np.testing.assert_allclose(T_world_cam_from_blender_matrix_world(M), T, atol=1e-12)
     # Blender's camera looks down its local -z: that is OpenCV's +z
     np.testing.assert_allclose(-M[:3, 2], T[:3, 2], atol=1e-12)
+    # its local +y is the image's up, OpenCV's +y the image's down; x is right in both
+    np.testing.assert_allclose(M[:3, 1], -T[:3, 1], atol=1e-12)
+    np.testing.assert_allclose(M[:3, 0], T[:3, 0], atol=1e-12)
     np.testing.assert_allclose(M[:3, 3], T[:3, 3])
+    assert np.isclose(np.linalg.det(M[:3, :3]), 1.0)
+
+
+def test_a_world_point_lands_where_both_camera_models_see_it():
+    """No bpy: a point at OpenCV pixel (u, v) (right of and below the principal point) seen from the
+    Blender camera's local frame is right (+x) and up-negative (-y), in front (-z)."""
+    from slam_core.camera import PinholeCamera
+    from slam_core.geometry.poses import inverse, transform_points
+
+    rng = np.random.default_rng(2)
+    cam = PinholeCamera(160, 120, 140.0, 140.0, 79.5, 59.5)
+    T = make_pose(random_rotation(rng), rng.normal(size=3))
+    uv, z = np.array([[130.0, 100.0]]), np.array([3.0])
+    X = transform_points(T, cam.unproject(uv, z))          # the world point
+    p_b = transform_points(inverse(blender_matrix_world_from_T_world_cam(T)), X)[0]
+    assert p_b[2] < 0                                       # in front of a Blender camera
+    np.testing.assert_allclose(p_b[0] / -p_b[2], (uv[0, 0] - cam.cx) / cam.fx, atol=1e-12)
+    np.testing.assert_allclose(p_b[1] / -p_b[2], -(uv[0, 1] - cam.cy) / cam.fy, atol=1e-12)
 
 
 def test_blender_camera_projects_like_the_pinhole_model():

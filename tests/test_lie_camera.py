@@ -4,38 +4,33 @@ import torch
 
 from slam_core.camera import PinholeCamera
 from slam_core.errors import FormatError
-from slam_core.geometry.lie import (
-    se3_exp, se3_inverse, se3_left_update, se3_log, sim3_exp, sim3_log, so3_exp, so3_log, umeyama,
-)
+from slam_core.geometry.lie import se3_exp, so3_exp, umeyama
 
 
-def test_se3_exp_log_roundtrip_translation_first():
+def test_se3_exp_against_scipy_translation_first():
+    """Exp([rho, theta]) = [[R, V rho], [0, 1]], R = scipy's rotation of the rotation vector theta (tiny
+    angles through the series), V = I + B [theta]x + C [theta]x^2."""
+    from scipy.spatial.transform import Rotation
+
     g = torch.Generator().manual_seed(0)
     tau = torch.randn(50, 6, generator=g, dtype=torch.float64)
-    w = tau[:, 3:]
-    tau[:, 3:] = w / torch.linalg.norm(w, dim=1, keepdim=True) * torch.rand(50, 1, generator=g, dtype=torch.float64) * 3.0
-    tau[:5, 3:] *= 1e-9  # tiny rotations use the series (log is unique for angles below pi)
-    T = se3_exp(tau)
-    torch.testing.assert_close(se3_log(T), tau, atol=1e-9, rtol=0)
-    torch.testing.assert_close(T @ se3_inverse(T), torch.eye(4, dtype=torch.float64).expand(50, 4, 4), atol=1e-12, rtol=0)
+    tau[:, 3:] = tau[:, 3:] / torch.linalg.norm(tau[:, 3:], dim=1, keepdim=True) * torch.rand(50, 1, generator=g, dtype=torch.float64) * 3.0
+    tau[:5, 3:] *= 1e-9
+    T = se3_exp(tau).numpy()
+    R_ref = Rotation.from_rotvec(tau[:, 3:].numpy()).as_matrix()
+    np.testing.assert_allclose(T[:, :3, :3], R_ref, atol=1e-12)
+    np.testing.assert_allclose(so3_exp(tau[:, 3:]).numpy(), R_ref, atol=1e-12)
+    for k in range(50):
+        w, rho = tau[k, 3:].numpy(), tau[k, :3].numpy()
+        th = np.linalg.norm(w)
+        W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        B = (1 - np.cos(th)) / th**2 if th > 1e-6 else 0.5
+        C = (th - np.sin(th)) / th**3 if th > 1e-6 else 1 / 6
+        np.testing.assert_allclose(T[k, :3, 3], (np.eye(3) + B * W + C * W @ W) @ rho, atol=1e-12)
+        np.testing.assert_allclose(T[k, 3], [0, 0, 0, 1])
     # translation first: a pure translation tangent moves the origin by rho
     t = se3_exp(torch.tensor([1.0, 2.0, 3.0, 0, 0, 0], dtype=torch.float64))
     torch.testing.assert_close(t[:3, 3], torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
-    # left perturbation
-    T0 = se3_exp(tau[7])
-    torch.testing.assert_close(se3_left_update(T0, tau[8]), se3_exp(tau[8]) @ T0)
-
-
-def test_so3_near_pi_and_sim3():
-    w = torch.tensor([[np.pi - 1e-6, 0, 0], [0, 0.3, -np.pi + 1e-5], [1e-12, 0, 0]], dtype=torch.float64)
-    torch.testing.assert_close(so3_exp(so3_log(so3_exp(w))), so3_exp(w), atol=1e-9, rtol=0)
-    g = torch.Generator().manual_seed(1)
-    xi = torch.randn(20, 7, generator=g, dtype=torch.float64) * 0.6
-    xi[:, 3:6] = xi[:, 3:6].clamp(-1.5, 1.5)
-    S = sim3_exp(xi)
-    torch.testing.assert_close(sim3_log(S), xi, atol=1e-9, rtol=0)
-    s = torch.linalg.det(S[:, :3, :3]) ** (1 / 3)
-    torch.testing.assert_close(s, torch.exp(xi[:, 6]))
 
 
 def test_pose_gradient_matches_monogs_jacobian():

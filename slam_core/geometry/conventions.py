@@ -30,9 +30,23 @@ def blender_matrix_world_from_T_world_cam(T_world_cam) -> np.ndarray:
     return T @ BLENDER_CAM_FROM_OPENCV_CAM
 
 
-def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Homogeneous [4, 4] transform from rotation R [3, 3] and translation t [3]."""
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = np.asarray(t, float).reshape(3)
-    return T
+#: Blender camera sensor width (mm) that blendslam's cameras use (any value works; it fixes the lens).
+SENSOR_WIDTH_MM = 36.0
+#: fx and fy may differ by this fraction of fx and still be drawn as a square-pixel Blender camera.
+SQUARE_PIXEL_RTOL = 1e-3
+
+
+def blender_camera_from_intrinsics(camera, sensor_width: float = SENSOR_WIDTH_MM) -> dict:
+    """Blender camera-data settings whose projection is the pinhole ``camera`` (square pixels, any
+    principal point): sensor_fit HORIZONTAL, sensor width S, then
+
+        fx = lens / S * W,   cx = W/2 - 0.5 - shift_x * W,   cy = H/2 - 0.5 + shift_y * W
+
+    (OpenCV pixel centres; docs/conventions.md). Raises ValueError when fx and fy differ by more than
+    ``SQUARE_PIXEL_RTOL`` of fx."""
+    if abs(camera.fx - camera.fy) > SQUARE_PIXEL_RTOL * camera.fx:
+        raise ValueError(f"Blender cameras have square pixels; this camera has fx {camera.fx:.3f} != fy {camera.fy:.3f}")
+    return {"sensor_fit": "HORIZONTAL", "sensor_width": float(sensor_width),
+            "lens": float(camera.fx * sensor_width / camera.width),
+            "shift_x": float((camera.width / 2 - 0.5 - camera.cx) / camera.width),
+            "shift_y": float((camera.cy - (camera.height / 2 - 0.5)) / camera.width)}

@@ -1,16 +1,15 @@
-"""SE(3) and Sim(3) on torch tensors (also used from numpy through ``torch.from_numpy``).
+"""The exponential map of SE(3) on torch tensors (differentiable: the rasterizer's pose delta and
+S3PO-GS' pose refinement), and Umeyama's closed-form alignment. The numpy pose algebra is in
+``slam_core.geometry.poses``.
 
-Tangent vectors put translation first, as in MonoGS: se(3) ``tau = [rho (3), theta (3)]``,
-sim(3) ``[rho (3), theta (3), sigma (1)]`` with scale ``s = exp(sigma)``. Pose updates are left
-perturbations: ``T <- Exp(tau) @ T``.
+Tangent vectors put translation first, as in MonoGS: se(3) ``tau = [rho (3), theta (3)]``. Pose
+updates are left perturbations: ``T <- Exp(tau) @ T``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-
-_EPS = 1e-8
 
 
 def hat(w: torch.Tensor) -> torch.Tensor:
@@ -38,30 +37,6 @@ def so3_exp(w: torch.Tensor) -> torch.Tensor:
     return I + A[..., None, None] * W + B[..., None, None] * (W @ W)
 
 
-def so3_log(R: torch.Tensor) -> torch.Tensor:
-    """Rotation matrix [..., 3, 3] -> axis-angle [..., 3] (angles up to pi)."""
-    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
-    cos = ((tr - 1) / 2).clamp(-1.0, 1.0)
-    theta = torch.acos(cos)
-    v = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    sin = torch.sin(theta)
-    small = theta < 1e-4
-    scale = torch.where(small, 0.5 + theta**2 / 12, theta / (2 * torch.where(small, torch.ones_like(sin), sin)))
-    w = v * scale[..., None]
-    # near pi: recover the axis from the symmetric part
-    near_pi = theta > np.pi - 1e-3
-    if bool(near_pi.any()):
-        S = (R + R.transpose(-1, -2)) / 2 - cos[..., None, None] * torch.eye(3, dtype=R.dtype, device=R.device)
-        d = torch.diagonal(S, dim1=-2, dim2=-1).clamp(min=0)
-        axis = torch.sqrt(d / (1 - cos[..., None]).clamp(min=_EPS))
-        k = torch.argmax(d, dim=-1, keepdim=True)
-        row = torch.gather(S, -2, k[..., None].expand(*S.shape[:-2], 1, 3)).squeeze(-2)
-        axis = row / torch.linalg.norm(row, dim=-1, keepdim=True).clamp(min=_EPS)
-        axis = axis * torch.sign((axis * v).sum(-1, keepdim=True) + 1e-12)
-        w = torch.where(near_pi[..., None], axis * theta[..., None], w)
-    return w
-
-
 def se3_exp(tau: torch.Tensor) -> torch.Tensor:
     """[..., 6] (rho, theta) -> [..., 4, 4]."""
     rho, w = tau[..., :3], tau[..., 3:]
@@ -75,73 +50,6 @@ def se3_exp(tau: torch.Tensor) -> torch.Tensor:
     T[..., :3, 3] = (V @ rho[..., None])[..., 0]
     T[..., 3, 3] = 1
     return T
-
-
-def se3_log(T: torch.Tensor) -> torch.Tensor:
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    w = so3_log(R)
-    W = hat(w)
-    theta2 = (w * w).sum(-1)
-    A, B, _ = _coeffs(theta2)
-    small = theta2 < 1e-6
-    D = torch.where(small, 1.0 / 12 + theta2 / 720, (1 - A / (2 * B)) / torch.where(small, torch.ones_like(theta2), theta2))
-    I = torch.eye(3, dtype=T.dtype, device=T.device).expand(W.shape)
-    Vinv = I - 0.5 * W + D[..., None, None] * (W @ W)
-    return torch.cat([(Vinv @ t[..., None])[..., 0], w], -1)
-
-
-def se3_inverse(T: torch.Tensor) -> torch.Tensor:
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    out = torch.zeros_like(T)
-    out[..., :3, :3] = R.transpose(-1, -2)
-    out[..., :3, 3] = -(R.transpose(-1, -2) @ t[..., None])[..., 0]
-    out[..., 3, 3] = 1
-    return out
-
-
-def se3_left_update(T: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-    """T <- Exp(tau) @ T (MonoGS' pose update)."""
-    return se3_exp(tau) @ T
-
-
-def sim3_exp(xi: torch.Tensor) -> torch.Tensor:
-    """[..., 7] (rho, theta, sigma) -> [..., 4, 4] with top-left block s R."""
-    rho, w, sigma = xi[..., :3], xi[..., 3:6], xi[..., 6]
-    W = hat(w)
-    theta2 = (w * w).sum(-1)
-    A, B, C = _coeffs(theta2)
-    I = torch.eye(3, dtype=xi.dtype, device=xi.device).expand(W.shape)
-    R = I + A[..., None, None] * W + B[..., None, None] * (W @ W)
-    s = torch.exp(sigma)
-    V = _sim3_V(W, theta2, sigma)
-    T = torch.zeros(*xi.shape[:-1], 4, 4, dtype=xi.dtype, device=xi.device)
-    T[..., :3, :3] = s[..., None, None] * R
-    T[..., :3, 3] = (V @ rho[..., None])[..., 0]
-    T[..., 3, 3] = 1
-    return T
-
-
-def _sim3_V(W, theta2, sigma):
-    """V = sum_k (sigma I + W)^k / (k+1)!  evaluated by a series (accurate for |sigma|, theta < ~3)."""
-    I = torch.eye(3, dtype=W.dtype, device=W.device).expand(W.shape)
-    X = sigma[..., None, None] * I + W
-    V = I.clone()
-    term = I.clone()
-    for k in range(1, 30):
-        term = term @ X / (k + 1)
-        V = V + term
-    return V
-
-
-def sim3_log(T: torch.Tensor) -> torch.Tensor:
-    sR, t = T[..., :3, :3], T[..., :3, 3]
-    s = torch.linalg.det(sR).clamp(min=1e-12) ** (1.0 / 3.0)
-    R = sR / s[..., None, None]
-    w = so3_log(R)
-    sigma = torch.log(s)
-    V = _sim3_V(hat(w), (w * w).sum(-1), sigma)
-    rho = torch.linalg.solve(V, t[..., None])[..., 0]
-    return torch.cat([rho, w, sigma[..., None]], -1)
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:

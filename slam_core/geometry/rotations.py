@@ -33,19 +33,25 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     return q.reshape(*batch, 4)
 
 
-def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix from a quaternion (w, x, y, z); q: [..., 4] -> [..., 3, 3]. Normalises q."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    R = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )
+def matrix_from_quat_wxyz(q):
+    """Rotation matrix from a quaternion (w, x, y, z); q: [..., 4] -> [..., 3, 3]. Normalises q (any
+    norm > 0). A numpy input gives float64 numpy; a torch tensor gives a tensor of its dtype, and the
+    result is differentiable (the rasterizer's projection uses this one formula too)."""
+    if type(q).__module__.startswith("torch"):
+        import torch
+
+        q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+        stack = lambda parts: torch.stack(parts, -1)  # noqa: E731
+    else:
+        q = np.asarray(q, dtype=np.float64)
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        stack = lambda parts: np.stack(parts, axis=-1)  # noqa: E731
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ])
     return R.reshape(*q.shape[:-1], 3, 3)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from slam_core.camera import PinholeCamera
+from slam_core.geometry.poses import inverse_general, transform_points
 
 
 def depth_warp_residuals(depth_i: np.ndarray, T_world_i: np.ndarray, depth_j: np.ndarray, T_world_j: np.ndarray,
@@ -17,9 +18,8 @@ def depth_warp_residuals(depth_i: np.ndarray, T_world_i: np.ndarray, depth_j: np
     u, v = u[::stride, ::stride], v[::stride, ::stride]
     m = d > 0
     z = d[m]
-    P = np.stack([(u[m] - camera.cx) / camera.fx * z, (v[m] - camera.cy) / camera.fy * z, z], 1)
-    T = np.linalg.inv(T_world_j) @ T_world_i
-    Q = P @ T[:3, :3].T + T[:3, 3]
+    P = camera.unproject(np.stack([u[m], v[m]], 1), z)
+    Q = transform_points(inverse_general(T_world_j) @ T_world_i, P)
     uv, zq = camera.project(Q)
     W, H = camera.width, camera.height
     ok = (zq > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] < H - 1)

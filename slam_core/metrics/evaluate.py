@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from slam_core.geometry.poses import inverse_general, transform_points
 from slam_core.metrics.geometry import psnr, reconstruction_metrics, semantic_metrics, ssim
 from slam_core.metrics.trajectory import EvaluationError, evaluate_trajectory, read_trajectory
 
@@ -19,8 +20,7 @@ def _visible_gt_points(seq, P: np.ndarray, frames: list[int]) -> np.ndarray:
         f = seq[i]
         if f.depth is None or f.T_world_cam is None:
             continue
-        T = np.linalg.inv(f.T_world_cam)
-        Q = P @ T[:3, :3].T + T[:3, 3]
+        Q = transform_points(inverse_general(f.T_world_cam), P)
         uv, z = cam.project(Q)
         u, v = np.round(uv[:, 0]), np.round(uv[:, 1])
         ok = (z > 0.05) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
@@ -40,7 +40,7 @@ def _fused_gt(seq, frames: list[int], voxel=0.01):
         if f.depth is None or f.T_world_cam is None:
             continue
         X = seq.camera.backproject_depth(f.depth)[f.depth > 0]
-        pts.append(X @ f.T_world_cam[:3, :3].T + f.T_world_cam[:3, 3])
+        pts.append(transform_points(f.T_world_cam, X))
     if not pts:
         return None
     ps = PointSet(np.concatenate(pts)).voxel_downsample(voxel).with_normals(radius=3 * voxel)

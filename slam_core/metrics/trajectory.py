@@ -17,6 +17,7 @@ import numpy as np
 
 from slam_core.errors import BlendslamError
 from slam_core.geometry.lie import umeyama
+from slam_core.geometry.poses import inverse_general
 
 
 class EvaluationError(BlendslamError):
@@ -69,7 +70,7 @@ class TrajectoryMetrics:
 
 
 def _rel(T: np.ndarray, delta: int) -> np.ndarray:
-    return np.einsum("nij,njk->nik", np.linalg.inv(T[:-delta]), T[delta:])
+    return np.einsum("nij,njk->nik", inverse_general(T[:-delta]), T[delta:])
 
 
 def evaluate_trajectory(t_gt, T_gt, t_est, T_est, align: str = "sim3", max_dt: float = 0.01, delta: int = 1,

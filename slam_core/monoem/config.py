@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
-from slam_core.slam.config import SLAMConfig
+from slam_core.slam.config import ConfigError, SLAMConfig
+
+#: MonoEM-GS' variants: the method and its two baselines (``blendslam run monoem --baseline``)
+MODES = ("full", "naive", "icp-append")
+BASELINES = MODES[1:]
 
 
 @dataclass
@@ -34,3 +39,25 @@ class MonoEMConfig(SLAMConfig):
     icp_iterations: tuple = (30, 20)
     min_fitness: float = 0.3       # coloured-ICP fitness below this: tracking lost
     submap_margin: float = 0.3
+
+    POSITIVE: ClassVar[tuple] = ("buffer_size", "input_stride", "map_every", "points_per_gaussian", "point_stride",
+                                 "em_knn", "em_subsample", "gate_chi2", "gate_normal_deg", "point_sigma_rel",
+                                 "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel")
+    UNIT: ClassVar[tuple] = ("min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.gate_normal_deg > 180:
+            raise ConfigError(f"MonoEMConfig option gate_normal_deg must be <= 180, got {self.gate_normal_deg!r}")
+        if self.eta_min > self.eta_max:
+            raise ConfigError(f"MonoEMConfig options eta_min {self.eta_min} > eta_max {self.eta_max}")
+        for key, kind in (("icp_voxels", float), ("icp_iterations", int)):
+            v = getattr(self, key)
+            ok = len(v) >= 1 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0
+                                     and (kind is float or isinstance(x, int)) for x in v)
+            if not ok:
+                raise ConfigError(f"MonoEMConfig option {key} takes a list of positive "
+                                  f"{'numbers' if kind is float else 'whole numbers'} (coarse to fine), got {list(v)!r}")
+        if len(self.icp_voxels) != len(self.icp_iterations):
+            raise ConfigError(f"MonoEMConfig options icp_voxels and icp_iterations need the same length, got "
+                              f"{len(self.icp_voxels)} and {len(self.icp_iterations)}")

@@ -105,7 +105,7 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     n = len(obs)
     if n == 0 or len(gm) == 0:
         return gm, np.ones(n, bool), {"fused": 0}
-    from slam_core.raster.project import quat_to_rotmat
+    from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
     mu = gm.means.double().numpy()
     Rg = quat_to_rotmat(gm.rotations.double()).numpy()      # Sigma_j = R_j diag(s_j^2) R_j^T

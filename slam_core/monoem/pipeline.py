@@ -10,17 +10,12 @@ import numpy as np
 
 from slam_core.gaussians import GaussianMap
 from slam_core.geometry.lie import umeyama
+from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, sim3_to_rigid, transform_points
 from slam_core.monoem import gmm
-from slam_core.monoem.config import MonoEMConfig
+from slam_core.monoem.config import MODES, MonoEMConfig
 from slam_core.registration import PointSet, RegistrationError, colored_icp
 from slam_core.slam.points import observe
-from slam_core.slam.results import FrameResult  # noqa: F401 (re-exported)
-
-
-def _sim3(R, t, s):
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = s * R, t
-    return T
+from slam_core.slam.results import FrameResult, FrameStatus
 
 
 def _robust_sim3(src, dst, iters=3):
@@ -44,7 +39,7 @@ class MonoEMGS:
     downsampled: raw feed-forward fusion), "icp-append" (our poses, points appended without EM)."""
 
     def __init__(self, cfg: MonoEMConfig, camera, prior, features=None, mode: str = "full"):
-        if mode not in ("full", "naive", "icp-append"):
+        if mode not in MODES:
             raise ValueError(f"unknown MonoEM-GS mode {mode!r}")
         self.cfg, self.camera, self.prior, self.features, self.mode = cfg, camera, prior, features, mode
         self._cloud: list = []
@@ -78,10 +73,10 @@ class MonoEMGS:
             T = p.T_anchor_cam if p.T_anchor_cam is not None else np.eye(4)
             T = T.copy()
             self.poses[f.index] = T
-            self.world_pts[f.index] = p.pts_cam.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+            self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             obs_all.append(self._obs(p, f).transformed(T))
             self.buffer.append(f)
-            out.append(FrameResult(f.index, T, "init", True))
+            out.append(FrameResult(f.index, T, FrameStatus.INIT, True))
         from slam_core.slam.points import Observation
 
         cat = lambda name: None if getattr(obs_all[0], name) is None else np.concatenate([getattr(o, name) for o in obs_all])  # noqa: E731
@@ -116,9 +111,9 @@ class MonoEMGS:
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
         R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3])
-        S_w_b = _sim3(R, t, s)
-        T_b_c = (np.linalg.inv(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
-            else np.linalg.inv(self.poses[last.index]) @ self._const_velocity(frame)
+        S_w_b = sim3(R, t, s)
+        T_b_c = (inverse_general(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
+            else inverse_general(self.poses[last.index]) @ self._const_velocity()
         S_w_c = S_w_b @ T_b_c  # scale s included: this batch's geometry in world units
         t0 = self._tick("coarse_align", t0)
         obs_c = self._obs(pc, frame)
@@ -129,7 +124,7 @@ class MonoEMGS:
         # fine: coloured ICP of the current points against the local submap
         lo, hi = world.pts.min(0) - cfg.submap_margin, world.pts.max(0) + cfg.submap_margin
         target = _map_samples(self.map, lo, hi)
-        status = "tracked"
+        status = FrameStatus.TRACKED
         fitness = 0.0
         D = np.eye(4)
         if len(target) >= 50:
@@ -144,20 +139,18 @@ class MonoEMGS:
             try:
                 r = colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04))
                 D, fitness = r.T_target_source, r.fitness
-                status = "relocalized"
+                status = FrameStatus.RELOCALIZED
             except RegistrationError:
                 fitness = 0.0
             if fitness < cfg.min_fitness:
                 return self._lost(frame, f"coloured ICP fitness {fitness:.2f} < {cfg.min_fitness}", S_w_c)
         t0 = self._tick("fine_icp", t0)
         S_final = D @ S_w_c
-        scale = float(np.cbrt(np.linalg.det(S_final[:3, :3])))
-        T = S_final.copy()
-        T[:3, :3] /= scale  # the camera pose (a rigid transform); the prediction's scale stays in `scale`
+        T, scale = sim3_to_rigid(S_final)  # the camera pose (rigid); the prediction's scale stays in `scale`
         world = obs_c.transformed(S_final)
         world.z = obs_c.z * scale
         self.poses[frame.index] = T
-        self.world_pts[frame.index] = pc.pts_cam.reshape(-1, 3) @ S_final[:3, :3].T + S_final[:3, 3]
+        self.world_pts[frame.index] = transform_points(S_final, pc.pts_cam.reshape(-1, 3))
         fuse = (self.n_frames % cfg.map_every) == 0
         stats = {"scale": scale}
         if fuse and self.mode == "icp-append":
@@ -178,17 +171,14 @@ class MonoEMGS:
         return res
 
     def _naive(self, frame, pc) -> FrameResult:
-        T = pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity(frame)
-        T = T.copy()
-        sc = float(np.cbrt(np.linalg.det(T[:3, :3])))
-        T[:3, :3] /= sc
+        T, _ = sim3_to_rigid(pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity())
         self.poses[frame.index] = T
         fuse = (self.n_frames % self.cfg.map_every) == 0
         if fuse:
             self._cloud.append(self._obs(pc, frame).transformed(pc.T_anchor_cam))
         self._push(frame)
-        self.world_pts[frame.index] = pc.pts_cam.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
-        res = FrameResult(frame.index, T, "prior-pose", fuse)
+        self.world_pts[frame.index] = transform_points(T, pc.pts_cam.reshape(-1, 3))
+        res = FrameResult(frame.index, T, FrameStatus.PRIOR_POSE, fuse)
         self.results.append(res)
         self.n_frames += 1
         return res
@@ -223,20 +213,17 @@ class MonoEMGS:
         for i in [i for i in self.world_pts if i not in keep]:
             del self.world_pts[i]
 
-    def _const_velocity(self, frame):
+    def _const_velocity(self) -> np.ndarray:
+        """The next pose if the camera repeats its last motion (rigid: see ``poses.constant_velocity``)."""
         idx = sorted(self.poses)
         if len(idx) < 2:
-            return self.poses[idx[-1]]
-        a, b = self.poses[idx[-2]], self.poses[idx[-1]]
-        return b @ (np.linalg.inv(a) @ b)
+            return self.poses[idx[-1]].copy()
+        return constant_velocity(self.poses[idx[-2]], self.poses[idx[-1]])
 
     def _lost(self, frame, why, guess=None) -> FrameResult:
-        T = self._const_velocity(frame) if guess is None else guess.copy()
-        if guess is not None:
-            sc = float(np.cbrt(np.linalg.det(T[:3, :3])))
-            T[:3, :3] /= sc
+        T = self._const_velocity() if guess is None else sim3_to_rigid(guess)[0]
         self.poses[frame.index] = T
-        res = FrameResult(frame.index, T, "lost", False, stats={"reason": why})
+        res = FrameResult(frame.index, T, FrameStatus.LOST, False, stats={"reason": why})
         self.results.append(res)
         self.n_frames += 1
         return res

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from slam_core.geometry.poses import inverse_general
 from slam_core.io.atomic import atomic_path, write_json_atomic
 from slam_core.priors.base import GeometryPrior, Matches, PriorBatch, PriorError, PriorFrame
 
@@ -91,7 +92,7 @@ class PrecomputedPrior(GeometryPrior):
         T0 = loaded[0][1]
         out = []
         for pf, T in loaded:
-            pf.T_anchor_cam = (np.linalg.inv(T0) @ T) if (T is not None and T0 is not None) else None
+            pf.T_anchor_cam = (inverse_general(T0) @ T) if (T is not None and T0 is not None) else None
             out.append(pf)
         matches = {}
         for a, b in pairs:

@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from slam_core.geometry.poses import inverse_general, transform_points
 from slam_core.priors.base import GeometryPrior, Matches, PriorBatch, PriorError, PriorFrame
 
 
@@ -168,9 +169,7 @@ class SimulatedPrior(GeometryPrior):
         u, v = u.ravel().astype(float), v.ravel().astype(float)
         z = fa.depth[v.astype(int), u.astype(int)].astype(np.float64)
         ok = z > 0
-        P = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], 1)
-        T = np.linalg.inv(fb.T_world_cam) @ fa.T_world_cam
-        Q = P @ T[:3, :3].T + T[:3, 3]
+        Q = transform_points(inverse_general(fb.T_world_cam) @ fa.T_world_cam, cam.unproject(np.stack([u, v], 1), z))
         uv, zq = fb.camera.project(Q)
         inb = ok & (zq > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= fb.camera.width - 1) & (uv[:, 1] >= 0) & (
             uv[:, 1] <= fb.camera.height - 1)

@@ -7,26 +7,16 @@ from dataclasses import dataclass
 import torch
 
 from slam_core.errors import BlendslamError
+from slam_core.geometry.rotations import matrix_from_quat_wxyz
 
 
 class RasterError(BlendslamError):
     pass
 
 
-def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
-    """Quaternions (w, x, y, z) [N, 4], any norm > 0 -> rotation matrices [N, 3, 3]."""
-    q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], -1).reshape(*q.shape[:-1], 3, 3)
-
-
 def covariance_3d(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
     """Sigma = R S S^T R^T; quats [N, 4] (w first), scales [N, 3] -> [N, 3, 3]."""
-    M = quat_to_rotmat(quats) * scales[:, None, :]
+    M = matrix_from_quat_wxyz(quats) * scales[:, None, :]
     return M @ M.transpose(-1, -2)
 
 

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slam_core.geometry.poses import transform_points
+
 
 @dataclass
 class ScaleAlignment:
@@ -105,10 +107,7 @@ def lift_matches(uv_kf: np.ndarray, uv_cur: np.ndarray, depth_kf: np.ndarray, va
     ok = sample_nearest(valid_kf, uv_kf).astype(bool)
     z = sample_nearest(depth_kf, uv_kf)
     ok &= z > 0
-    u, v = uv_kf[ok, 0], uv_kf[ok, 1]
-    zc = z[ok]
-    P = np.stack([(u - camera.cx) / camera.fx * zc, (v - camera.cy) / camera.fy * zc, zc], 1)
-    Pw = P @ T_world_kf[:3, :3].T + T_world_kf[:3, 3]
+    Pw = transform_points(T_world_kf, camera.unproject(uv_kf[ok], z[ok]))
     return Pw, uv_cur[ok]
 
 

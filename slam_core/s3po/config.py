@@ -4,10 +4,14 @@ iteration budgets scaled for a CPU and marked ``upstream: N`` (docs/s3po.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from slam_core.slam.config import SLAMConfig
 
 ABLATIONS = ("scale-alignment", "point-replacement", "geometry-loss", "pose-refinement")
+BASELINES = ("naive",)
+ALIGN_REFERENCES = ("frame", "keyframe", "keyframe-target")
+LIFT_DEPTHS = ("render", "hybrid")
 
 
 @dataclass
@@ -89,20 +93,36 @@ class S3POConfig(SLAMConfig):
     min_conf: float = 0.3
     point_stride: int = 1
 
+    POSITIVE: ClassVar[tuple] = ("point_stride", "init_downsample", "init_iters", "init_densify_every", "point_size",
+                                 "pnp_iterations", "pnp_reproj_px", "pnp_min_inliers", "refine_lr_rot",
+                                 "refine_lr_trans", "refine_lr_exposure", "max_refine_step", "kf_translation",
+                                 "window_size", "patch", "align_iters", "align_tol", "new_downsample",
+                                 "new_replaced_downsample", "map_views", "pose_window", "densify_every",
+                                 "track_scale", "map_scale")
+    UNIT: ClassVar[tuple] = ("min_conf", "init_opacity", "w_rgb", "match_min_conf", "kf_overlap", "kf_cutoff",
+                             "min_correct_frac", "prune_min_opacity", "solid_alpha", "track_scale", "map_scale")
+
     def __post_init__(self):
         from slam_core.slam.config import ConfigError
 
-        self.ablate = tuple(self.ablate) if not isinstance(self.ablate, str) else tuple(
-            a for a in self.ablate.split(",") if a)
+        if isinstance(self.ablate, str):
+            self.ablate = tuple(a for a in self.ablate.split(",") if a)
+        elif isinstance(self.ablate, list):
+            self.ablate = tuple(self.ablate)
+        super().__post_init__()
         bad = [a for a in self.ablate if a not in ABLATIONS]
         if bad:
-            raise ConfigError(f"unknown ablation(s) {', '.join(bad)} ({', '.join(ABLATIONS)})")
-        if self.align_reference not in ("frame", "keyframe", "keyframe-target"):
-            raise ConfigError(f"unknown align_reference {self.align_reference!r} (frame, keyframe, keyframe-target)")
-        if self.lift_depth not in ("render", "hybrid"):
-            raise ConfigError(f"unknown lift_depth {self.lift_depth!r} (render, hybrid)")
-        if self.baseline not in ("", "naive"):
-            raise ConfigError(f"unknown S3PO-GS baseline {self.baseline!r} (naive)")
+            raise ConfigError(f"unknown ablation(s) {', '.join(map(str, bad))} ({', '.join(ABLATIONS)})")
+        if self.align_reference not in ALIGN_REFERENCES:
+            raise ConfigError(f"unknown align_reference {self.align_reference!r} ({', '.join(ALIGN_REFERENCES)})")
+        if self.lift_depth not in LIFT_DEPTHS:
+            raise ConfigError(f"unknown lift_depth {self.lift_depth!r} ({', '.join(LIFT_DEPTHS)})")
+        if self.baseline not in ("", *BASELINES):
+            raise ConfigError(f"unknown S3PO-GS baseline {self.baseline!r} ({', '.join(BASELINES)})")
+        if len(self.render_background) != 3 or not all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and 0 <= c <= 1 for c in self.render_background):
+            raise ConfigError(f"S3POConfig option render_background takes three numbers in [0, 1], got "
+                              f"{list(self.render_background)!r}")
 
     def uses(self, part: str) -> bool:
         """Whether a component of the full system is active (not ablated, not replaced by the baseline)."""

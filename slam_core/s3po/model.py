@@ -149,7 +149,7 @@ class TrainableGaussians:
     def densify_and_prune(self, grad_thresh: float, extent: float, min_opacity: float, max_screen_frac: float = 0.0):
         """Clone small Gaussians and split large ones whose mean gradient exceeds the threshold; prune
         transparent ones. Returns (cloned, split, pruned)."""
-        from slam_core.raster.project import quat_to_rotmat
+        from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
         avg = torch.where(self.grad_count > 0, self.grad_accum / self.grad_count.clamp(min=1), torch.zeros_like(self.grad_accum))
         hot = avg >= grad_thresh
@@ -183,7 +183,7 @@ class TrainableGaussians:
 
     # ---------------------------------------------------------------- export
     def to_map(self) -> GaussianMap:
-        from slam_core.raster.project import quat_to_rotmat
+        from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
         q = self.p["quats"].detach()
         q = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)

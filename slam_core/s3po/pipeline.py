@@ -12,34 +12,20 @@ import numpy as np
 import torch
 
 from slam_core.geometry.lie import se3_exp
-from slam_core.geometry.rotations import nearest_rotation
+from slam_core.geometry.poses import constant_velocity, inverse, rigidify, transform_points
 from slam_core.registration import pnp_ransac
 from slam_core.s3po import align
 from slam_core.s3po.config import S3POConfig
 from slam_core.s3po.model import TrainableGaussians, knn_scales
-from slam_core.slam.results import FrameResult
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R.T, -R.T @ t
-    return out
-
-
-def _rigid(T: np.ndarray) -> np.ndarray:
-    """T with its rotation made orthonormal again (``_inv`` relies on R^T = R^-1: without this, the
-    constant-velocity chain of a tracker that keeps failing amplified round-off ~2.4x per frame
-    until the poses overflowed)."""
-    out = np.array(T, np.float64)
-    out[:3, :3] = nearest_rotation(out[:3, :3])
-    return out
+from slam_core.slam.results import FrameResult, FrameStatus
 
 
 def _apply_delta(T_world_cam: np.ndarray, delta: torch.Tensor) -> np.ndarray:
-    """T_cam_world <- Exp(delta) @ T_cam_world (the rasterizer's left perturbation)."""
+    """T_cam_world <- Exp(delta) @ T_cam_world (the rasterizer's left perturbation), kept rigid (the
+    closed-form inverse relies on R^T = R^-1: without ``rigidify`` the constant-velocity chain of a
+    tracker that keeps failing amplified round-off ~2.4x per frame until the poses overflowed)."""
     E = se3_exp(delta.detach().double()).numpy()
-    return _rigid(_inv(E @ _inv(T_world_cam)))
+    return rigidify(inverse(E @ inverse(T_world_cam)))
 
 
 @dataclass
@@ -142,9 +128,7 @@ class S3POGS:
         return out.mean_depth().numpy(), valid, self.model.uid[solid][vis].numpy()
 
     def _pixels_to_world(self, depth, uv, T_world_cam):
-        z = depth
-        P = np.stack([(uv[:, 0] - self.camera.cx) / self.camera.fx * z, (uv[:, 1] - self.camera.cy) / self.camera.fy * z, z], 1)
-        return P @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+        return transform_points(T_world_cam, self.camera.unproject(uv, depth))
 
     def _insert(self, frame, depth, valid, prob, T_world_cam, kf, far=None):
         """New Gaussians at a random subset (probability ``prob`` [H, W]) of the valid pixels of a depth map."""
@@ -244,15 +228,14 @@ class S3POGS:
         self.window = [0]
         _, _, kf.visible = self._geometry(kf.T_world_cam)
         self.model.n_views[torch.from_numpy(np.isin(self.model.uid.numpy(), kf.visible))] += 1
-        r = FrameResult(frame.index, T0.copy(), "init", True, stats={"gaussians": len(self.model)})
+        r = FrameResult(frame.index, T0.copy(), FrameStatus.INIT, True, stats={"gaussians": len(self.model)})
         self.results.append(r)
         return r
 
     # ---------------------------------------------------------------- tracking
     def _constant_velocity(self) -> np.ndarray:
         if len(self.results) >= 2:
-            Ta, Tb = self.results[-2].T_world_cam, self.results[-1].T_world_cam
-            return _rigid(Tb @ (_inv(Ta) @ Tb))
+            return constant_velocity(self.results[-2].T_world_cam, self.results[-1].T_world_cam)
         return self.results[-1].T_world_cam.copy()
 
     def _refine(self, frame, T_init: np.ndarray, iters: int, rgb, rgb_mask, edge) -> tuple[np.ndarray, torch.Tensor, dict]:
@@ -293,7 +276,7 @@ class S3POGS:
         t0 = time.perf_counter()
         stats: dict = {}
         T_cv = self._constant_velocity()
-        status = "tracked"
+        status = FrameStatus.TRACKED
         if cfg.uses("pnp"):
             d_kf, valid_kf, _ = self._geometry(kf.T_world_cam, topk=1)
             m = batch.matches[(0, 1)]
@@ -315,9 +298,9 @@ class S3POGS:
             t0 = self._tick("track_pnp", t0)
             stats.update(matches=int(keep.sum()), lifted=len(Pw), inliers=len(res.inliers))
             if res.ok:
-                T = _inv(res.T_cam_world)
+                T = inverse(res.T_cam_world)
             else:
-                T, status = T_cv, "pnp-failed"
+                T, status = T_cv, FrameStatus.PNP_FAILED
                 self.events.append({"frame": frame.index, "event": "pnp-failed", "inliers": len(res.inliers),
                                     "fallback": "constant-velocity"})
             iters = cfg.refine_iters if cfg.uses("pose-refinement") else 0
@@ -334,7 +317,7 @@ class S3POGS:
                 rs["photo_loss"] > 1.5 * rs["photo_loss0"])
             if diverged:
                 self.events.append({"frame": frame.index, "event": "refinement-diverged", "step_m": float(step),
-                                    "fallback": "pnp" if cfg.uses("pnp") and status == "tracked" else
+                                    "fallback": "pnp" if cfg.uses("pnp") and status == FrameStatus.TRACKED else
                                     "constant-velocity"})
                 stats["refine_reverted"] = True
             else:
@@ -521,7 +504,7 @@ class S3POGS:
         self._tick("prior", t0)
         T, status, stats = self._track(frame, kf, batch)
         if not np.isfinite(T).all():  # never render from (or store) a non-finite pose
-            T, status = self.results[-1].T_world_cam.copy(), "lost"
+            T, status = self.results[-1].T_world_cam.copy(), FrameStatus.LOST
             self.events.append({"frame": frame.index, "event": "non-finite-pose", "fallback": "previous pose"})
         t0 = time.perf_counter()
         d_r, valid_r, vis = self._geometry(T)

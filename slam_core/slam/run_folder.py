@@ -21,8 +21,8 @@ def write_run(out: Path, seq, results, gmap, cfg, extra_config: dict, timings_s:
     stamps = seq.timestamps()
     write_tum(out / "trajectory.txt", stamps[[r.index for r in results]], np.stack([r.T_world_cam for r in results]))
     (out / "keyframes.txt").write_text("".join(f"{r.index}\n" for r in results if r.fused))
-    lost = [r.index for r in results if r.status not in ("init", "tracked", "relocalized")]
-    track = [{"frame": r.index, "status": r.status, "fitness": r.fitness, **r.stats} for r in results]
+    lost = [r.index for r in results if r.status.is_lost]
+    track = [{"frame": r.index, "status": r.status.value, "fitness": r.fitness, **r.stats} for r in results]
     (out / "tracking.json").write_text(json.dumps({"frames": track, "events": events or []}, indent=1)
                                        if events is not None else json.dumps(track, indent=1))
     gmap.save_ply(out / "map.ply")

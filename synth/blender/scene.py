@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 
 from slam_core.camera import PinholeCamera
-from slam_core.geometry.conventions import blender_matrix_world_from_T_world_cam
+from slam_core.geometry.conventions import blender_camera_from_intrinsics, blender_matrix_world_from_T_world_cam
 from synth.blender.materials import make_material
 from synth.layout import SceneLayout
 
@@ -80,15 +80,10 @@ def build_scene(layout: SceneLayout) -> bpy.types.Scene:
 
 def add_camera(scene: bpy.types.Scene, camera: PinholeCamera, clip_end: float) -> bpy.types.Object:
     """A Blender camera whose projection is exactly ``camera`` (square pixels, any principal point)."""
-    if abs(camera.fx - camera.fy) > 1e-6 * camera.fx:
-        raise ValueError("Blender cameras have square pixels: fx must equal fy")
+    params = blender_camera_from_intrinsics(camera)
     cd = bpy.data.cameras.new("camera")
-    cd.sensor_fit = "HORIZONTAL"
-    cd.sensor_width = 36.0
-    cd.lens = camera.fx * cd.sensor_width / camera.width
-    # OpenCV pixel centres: cx = W/2 - 0.5 - shift_x * W ;  cy = H/2 - 0.5 + shift_y * W
-    cd.shift_x = (camera.width / 2 - 0.5 - camera.cx) / camera.width
-    cd.shift_y = (camera.cy - (camera.height / 2 - 0.5)) / camera.width
+    for key, value in params.items():
+        setattr(cd, key, value)
     cd.clip_start = 0.01
     cd.clip_end = clip_end
     co = bpy.data.objects.new("camera", cd)
