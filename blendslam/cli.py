@@ -13,6 +13,7 @@ from slam_core.errors import BlendslamError
 from slam_core.monoem.config import BASELINES as MONOEM_BASELINES
 from slam_core.s3po.config import ABLATIONS
 from slam_core.s3po.config import BASELINES as S3PO_BASELINES
+from slam_core.slam.driver import SYSTEMS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
     v.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     r = sub.add_parser("run", help="run a SLAM system over a sequence into a run folder")
-    r.add_argument("system", choices=["monoem", "s3po"], help="monoem (MonoEM-GS, indoor) or s3po (S3PO-GS, outdoor)")
+    r.add_argument("system", choices=list(SYSTEMS), help="monoem (MonoEM-GS, indoor) or s3po (S3PO-GS, outdoor)")
     r.add_argument("--data", required=True, help="sequence folder")
     r.add_argument("--out", required=True, help="run folder")
     r.add_argument("--prior", default="auto", help="auto | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
@@ -98,31 +99,17 @@ def _parse_sets(items):
 
 
 def _run(a) -> int:
-    from pathlib import Path
+    from slam_core.slam.driver import get_system, run_variants
 
     sets = _parse_sets(a.set)
     common = {"prior": a.prior, "max_frames": a.frames, "seed": a.seed}
-    if a.system == "monoem":
-        from dataclasses import replace
 
-        from slam_core.monoem.config import MonoEMConfig
-        from slam_core.monoem.run import run_monoem
-
-        if a.ablate:
-            raise BlendslamError("--ablate is for s3po; MonoEM-GS compares against --baseline naive / icp-append")
-        cfg = MonoEMConfig.from_overrides({**common, "features": a.features, **sets})
-        table = {"MonoEM-GS": run_monoem(a.data, a.out, cfg, progress=not a.quiet)}
-        for b in a.baseline or []:
-            table[b] = run_monoem(a.data, Path(a.out) / "baselines" / b, replace(cfg), baseline=b, progress=not a.quiet)
-    else:
-        from slam_core.s3po.config import S3POConfig
-        from slam_core.s3po.run import run_variants
-
-        if set(a.baseline or []) - set(S3PO_BASELINES):
-            raise BlendslamError("s3po has one baseline: --baseline naive (MonoGS with the prior's unaligned pointmaps)")
-        feats = "none" if a.features == "auto" else a.features
-        cfg = S3POConfig.from_overrides({**common, "features": feats, **sets})
-        table = run_variants(a.data, a.out, cfg, ablations=a.ablate or (), baseline=bool(a.baseline), progress=not a.quiet)
+    spec = get_system(a.system)
+    feats = "none" if a.system == "s3po" and a.features == "auto" else a.features
+    cfg = spec.config.from_overrides({**common, "features": feats, **sets})
+    spec.variants(cfg, tuple(a.baseline or ()), tuple(a.ablate or ()))  # bad combinations fail before any work
+    table = run_variants(a.system, a.data, a.out, cfg, baselines=a.baseline or (), ablations=a.ablate or (),
+                         progress=not a.quiet)
     keys = ["ate_rmse_m", "ate_pct_path", "scale_error", "scale_drift", "accuracy_m", "completion_m", "f1_5cm",
             "f1_20cm", "normal_consistency", "psnr", "ssim", "miou", "gaussians", "keyframes", "lost", "ms_per_frame"]
     keys = [k for k in keys if any(k in r for r in table.values())]

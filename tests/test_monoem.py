@@ -125,6 +125,10 @@ def test_cli_run_at_64x48_with_baselines(tmp_path):
     assert set(table) == {"MonoEM-GS", "naive", "icp-append"}
     for name, res in table.items():
         assert res["frames"] == 8 and "ate_rmse_m" in res, name
+    # the naive baseline takes the prior's poses by design: no frame of it is lost
+    assert table["naive"]["lost"] == 0 and table["MonoEM-GS"]["lost"] == 0
+    naive_track = json.loads((tmp_path / "run" / "baselines" / "naive" / "tracking.json").read_text())
+    assert {f["status"] for f in naive_track["frames"]} == {"init", "prior-pose"}
     assert "MonoEM-GS" in r.stdout and "naive" in r.stdout  # the side-by-side table
     assert (tmp_path / "run" / "baselines" / "naive" / "map.ply").is_file()
     bad = run_cli("run", "monoem", "--data", seq, "--out", tmp_path / "r2", "--set", "nonsense=1")

@@ -50,6 +50,7 @@ class MonoEMGS:
         self.poses: dict[int, np.ndarray] = {}
         self.results: list[FrameResult] = []
         self.timings: dict[str, float] = {}
+        self.events: list[dict] = []
         self.n_frames = 0
 
     # ---------------------------------------------------------------- helpers
@@ -224,6 +225,7 @@ class MonoEMGS:
         T = self._const_velocity() if guess is None else sim3_to_rigid(guess)[0]
         self.poses[frame.index] = T
         res = FrameResult(frame.index, T, FrameStatus.LOST, False, stats={"reason": why})
+        self.events.append({"frame": frame.index, "event": "lost", "reason": why})
         self.results.append(res)
         self.n_frames += 1
         return res

@@ -1,93 +1,76 @@
-"""``blendslam run monoem``: run MonoEM-GS (or a baseline) over a sequence into a run folder."""
+"""MonoEM-GS as a system of the one driver (``slam_core.slam.driver``): how it is built for a sequence,
+its variants (the method, the ``naive`` and ``icp-append`` baselines) and its map's class labels."""
 
 from __future__ import annotations
 
-import json
-import time
-from pathlib import Path
-
 import numpy as np
 
-from slam_core.data import open_sequence
 from slam_core.errors import BlendslamError
-from slam_core.io.tum import write_tum
-from slam_core.monoem.config import MonoEMConfig
-from slam_core.utils.progress import Progress
+from slam_core.monoem.config import BASELINES, MonoEMConfig
+from slam_core.slam.driver import SystemSpec, Variant, run_system
 
 
-def _resolve(cfg: MonoEMConfig, seq):
-    from slam_core.slam.run_folder import resolve_prior
+def _features(cfg: MonoEMConfig, seq):
+    """(resolved name, feature extractor or None): labels on generated sequences, none elsewhere."""
+    from slam_core.data.blendslam_format import BlendslamSequence
 
-    spec, prior, generated = resolve_prior(cfg, seq)
+    generated = isinstance(seq, BlendslamSequence)
     feats_spec = cfg.features if cfg.features != "auto" else ("labels" if generated else "none")
-    features = None
     if feats_spec == "labels":
         from slam_core.features import LabelFeatures
 
         if not generated:
             raise BlendslamError("label features need a generated sequence (ground-truth classes)")
-        features = LabelFeatures(seq.class_names, seed=cfg.seed)
-    elif feats_spec == "dinov3":
+        return feats_spec, LabelFeatures(seq.class_names, seed=cfg.seed)
+    if feats_spec == "dinov3":
         from slam_core.features import DINOv3Features
 
-        features = DINOv3Features()
-    elif feats_spec != "none":
+        return feats_spec, DINOv3Features()
+    if feats_spec != "none":
         raise BlendslamError(f"unknown features {feats_spec!r} (labels, dinov3, none)")
-    return spec, prior, feats_spec, features
+    return feats_spec, None
+
+
+def _build(cfg: MonoEMConfig, seq, prior, variant: Variant):
+    from slam_core.monoem.pipeline import MonoEMGS
+
+    feats_spec, features = _features(cfg, seq)
+    mode = variant.tag or "full"
+    slam = MonoEMGS(cfg, seq.camera, prior, features if mode == "full" else None, mode=mode)
+    return slam, {"resolved_features": feats_spec, "baseline": variant.tag or None}
+
+
+def _class_labels(slam, seq, gmap):
+    """Per-Gaussian classes: the scene's class names queried through the features' own text encoder."""
+    if slam.features is None or gmap.features is None or not hasattr(seq, "class_names"):
+        return gmap
+    import torch
+
+    from slam_core.monoem.query import assign_classes
+
+    ids = [c for c, nm in sorted(seq.class_names.items()) if nm not in ("void", "sky")]
+    best, _ = assign_classes(gmap.features.numpy(), slam.features.text, [seq.class_names[c] for c in ids])
+    gmap.class_ids = torch.tensor(np.array(ids)[best], dtype=torch.int64)
+    return gmap
+
+
+def _variants(cfg, baselines, ablations) -> list[Variant]:
+    if ablations:
+        raise BlendslamError("--ablate is for s3po; MonoEM-GS compares against --baseline naive / icp-append")
+    bad = [b for b in baselines if b not in BASELINES]
+    if bad:
+        raise BlendslamError(f"unknown MonoEM-GS baseline(s) {', '.join(bad)} ({', '.join(BASELINES)})")
+    return [Variant("MonoEM-GS")] + [Variant(b, tag=b, subdir=f"baselines/{b}") for b in baselines]
+
+
+SPEC = SystemSpec(
+    key="monoem", title="MonoEM-GS", config=MonoEMConfig, build=_build,
+    init_indices=lambda cfg, n: [i * cfg.input_stride for i in range(cfg.buffer_size) if i * cfg.input_stride < n],
+    min_frames=lambda cfg: cfg.buffer_size + 1, variants=_variants, after=_class_labels)
 
 
 def run_monoem(data, out, cfg: MonoEMConfig, baseline: str | None = None, progress: bool = True,
                evaluate: bool = True) -> dict:
-    from slam_core.monoem.pipeline import MonoEMGS
-
-    seq = open_sequence(data)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    spec, prior, feats_spec, features = _resolve(cfg, seq)
-    n = len(seq) if not cfg.max_frames else min(cfg.max_frames, len(seq))
-    if n < cfg.buffer_size + 1:
-        raise BlendslamError(f"MonoEM-GS needs at least {cfg.buffer_size + 1} frames, the sequence has {n}")
-    mode = baseline or "full"
-    slam = MonoEMGS(cfg, seq.camera, prior, features if mode == "full" else None, mode=mode)
-    bar = Progress(n, desc=f"monoem{'/' + baseline if baseline else ''}", enabled=progress)
-    t_start = time.perf_counter()
-    init_idx = [i * cfg.input_stride for i in range(cfg.buffer_size) if i * cfg.input_stride < n]
-    slam.initialize([seq[i] for i in init_idx])
-    bar.update(len(init_idx))
-    for i in range(n):
-        if i in init_idx:
-            continue
-        slam.step(seq[i])
-        bar.update()
-    slam.finalize()
-    wall = time.perf_counter() - t_start
-    if features is not None and slam.map.features is not None and hasattr(seq, "class_names"):
-        # per-Gaussian classes by querying the scene's class names through the same text encoder
-        import torch
-
-        from slam_core.monoem.query import assign_classes
-
-        ids = [c for c, nm in sorted(seq.class_names.items()) if nm not in ("void", "sky")]
-        best, _ = assign_classes(slam.map.features.numpy(), features.text, [seq.class_names[c] for c in ids])
-        slam.map.class_ids = torch.tensor(np.array(ids)[best], dtype=torch.int64)
-    from slam_core.slam.run_folder import write_run
-
-    summary = write_run(out, seq, slam.results, slam.map, cfg, {"resolved_prior": spec, "resolved_features": feats_spec,
-                                                              "baseline": baseline, "data": str(data)},
-                        slam.timings, wall)
-    if evaluate and seq.has_groundtruth:
-        from slam_core.metrics.evaluate import evaluate_run
-
-        summary.update(evaluate_run(out, seq))
-    return summary
-
-
-def run_with_baselines(data, out, cfg: MonoEMConfig, baselines=("naive", "icp-append"), progress=True) -> dict:
-    """The full system and each baseline into sub-folders of ``out``, evaluated side by side."""
-    from dataclasses import replace
-
-    out = Path(out)
-    res = {"full": run_monoem(data, out, cfg, progress=progress)}
-    for b in baselines:
-        res[b] = run_monoem(data, out / "baselines" / b, replace(cfg), baseline=b, progress=progress)
-    return res
+    """MonoEM-GS (or one baseline) over a sequence into the run folder ``out``."""
+    variant = next(v for v in _variants(cfg, (baseline,) if baseline else (), ()) if v.tag == (baseline or ""))
+    return run_system("monoem", data, out, cfg, variant, progress=progress, evaluate=evaluate)

@@ -190,7 +190,7 @@ class S3POGS:
             extra_opt.zero_grad(set_to_none=True)
 
     # ---------------------------------------------------------------- initialisation
-    def initialize(self, frame) -> FrameResult:
+    def _init_map(self, frame) -> FrameResult:
         cfg = self.cfg
         t0 = time.perf_counter()
         T0 = frame.T_world_cam if frame.T_world_cam is not None else np.eye(4)  # only fixes the world frame
@@ -496,7 +496,7 @@ class S3POGS:
         if not self.keyframes:
             from slam_core.errors import BlendslamError
 
-            raise BlendslamError("S3PO-GS: step() before run_first() (no map to track against)")
+            raise BlendslamError("S3PO-GS: step() before initialize() (no map to track against)")
         t0 = time.perf_counter()
         kf = self.keyframes[self.window[0]]
         kf_frame = self._kf_frames[kf.index]
@@ -525,15 +525,19 @@ class S3POGS:
         self.results.append(r)
         return r
 
+    def initialize(self, frames) -> list[FrameResult]:
+        """The SLAMSystem entry point: the map starts from the first frame alone."""
+        return [self.run_first(frames[0])]
+
     def run_first(self, frame) -> FrameResult:
-        r = self.initialize(frame)
+        r = self._init_map(frame)
         self._kf_frames = {frame.index: frame}
         return r
 
     # ---------------------------------------------------------------- the end
-    def finalize(self) -> None:
+    def finalize(self):
         """Keyframe poses optimised in mapping become the trajectory's; optional colour refinement
-        (0.8 L1 + 0.2 D-SSIM over random keyframes, poses fixed)."""
+        (0.8 L1 + 0.2 D-SSIM over random keyframes, poses fixed). Returns the map (a GaussianMap)."""
         cfg = self.cfg
         t0 = time.perf_counter()
         kf_pose = {kf.index: kf.T_world_cam for kf in self.keyframes}
@@ -550,3 +554,4 @@ class S3POGS:
             loss.backward()
             self.model.step()
         self._tick("color_refine", t0)
+        return self.model.to_map()
