@@ -116,16 +116,10 @@ def _alignment(run: Path, seq, stamps: np.ndarray, T_est: np.ndarray) -> tuple[n
     return M, kind
 
 
-def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: int = 400_000,
-                  frustum_depth: float | None = None) -> dict:
-    """The arrays the add-on imports (see the module docstring). Raises BlendslamError with one line."""
-    from slam_core.data import open_sequence
+def _map_arrays(run: Path) -> dict:
+    """The run's Gaussian map as float32 / int32 arrays (every value finite, or a FormatError)."""
     from slam_core.gaussians import GaussianMap
-    from slam_core.io.tum import read_tum
 
-    run = Path(run)
-    if not run.is_dir():
-        raise BlendslamError(f"{run}: run folder not found")
     map_p = run / "map.ply"
     if not map_p.is_file():
         raise BlendslamError(f"{run}: no map.ply (not a finished run folder)")
@@ -139,25 +133,13 @@ def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: 
     bad = ~(np.isfinite(means).all(1) & np.isfinite(scales).all(1) & np.isfinite(rots).all(1) & np.isfinite(opas))
     if bad.any():
         raise FormatError(f"{map_p}: {int(bad.sum())} of {len(gm)} Gaussians have non-finite values")
-    cfg = {}
-    if (run / "config.json").is_file():
-        try:
-            cfg = json.loads((run / "config.json").read_text())
-        except json.JSONDecodeError as e:
-            raise FormatError(f"{run / 'config.json'}: not valid JSON ({e.msg})") from None
-    messages = []
-    out = {"means": means, "scales": scales, "rotations": rots.astype(np.float32), "colors": cols, "opacities": opas,
-           "class_ids": c(gm.class_ids).astype(np.int32)}
-    del gm
+    return {"means": means, "scales": scales, "rotations": rots.astype(np.float32), "colors": cols, "opacities": opas,
+            "class_ids": c(gm.class_ids).astype(np.int32)}
 
-    seq_dir, explicit = _resolve_data(run, data, cfg)
-    seq = None
-    if seq_dir is not None and (explicit or seq_dir.is_dir()):
-        seq = open_sequence(seq_dir)  # an explicit --data that is not a sequence is an error
-    elif seq_dir is not None:
-        messages.append(f"the run's sequence {seq_dir} was not found (pass --data): no camera or ground truth")
-    else:
-        messages.append("the run names no sequence (pass --data): no camera or ground truth")
+
+def _trajectory(run: Path, seq, messages: list) -> tuple:
+    """(stamps, T_world_cam, the sequence frame of each pose, the rows that are keyframes)."""
+    from slam_core.io.tum import read_tum
 
     traj_p = run / "trajectory.txt"
     stamps, T = (read_tum(traj_p) if traj_p.is_file() else (np.zeros(0), np.zeros((0, 4, 4))))
@@ -173,6 +155,50 @@ def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: 
     kf_p = run / "keyframes.txt"
     kfs = set(int(x) for x in kf_p.read_text().split()) if kf_p.is_file() else set()
     kf_rows = np.array([r for r, f in enumerate(frame_ids) if f in kfs], dtype=np.int32)
+    return stamps, T, frame_ids, kf_rows
+
+
+def _scene_points(seq, max_scene_points: int) -> tuple[dict, float]:
+    """The sequence's true surface (at most ``max_scene_points``, a fixed random subset) and the spacing
+    of its samples in metres."""
+    sp = seq.scene_points()
+    idx = idx0 = np.arange(len(sp))
+    if len(sp) > max_scene_points:
+        idx = np.sort(np.random.default_rng(0).choice(len(sp), max_scene_points, replace=False))
+    sp = sp[idx]
+    density = (getattr(seq, "meta", {}).get("params", {}).get("surface_density") or 2000.0) * len(idx) / len(idx0)
+    return ({"scene_points": np.stack([sp["x"], sp["y"], sp["z"]], 1).astype(np.float32),
+             "scene_colors": np.stack([sp["red"], sp["green"], sp["blue"]], 1).astype(np.uint8)},
+            float(1.0 / np.sqrt(density)))
+
+
+def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: int = 400_000,
+                  frustum_depth: float | None = None) -> dict:
+    """The arrays the add-on imports (see the module docstring). Raises BlendslamError with one line."""
+    from slam_core.data import open_sequence
+
+    run = Path(run)
+    if not run.is_dir():
+        raise BlendslamError(f"{run}: run folder not found")
+    out = _map_arrays(run)
+    cfg = {}
+    if (run / "config.json").is_file():
+        try:
+            cfg = json.loads((run / "config.json").read_text())
+        except json.JSONDecodeError as e:
+            raise FormatError(f"{run / 'config.json'}: not valid JSON ({e.msg})") from None
+    messages = []
+
+    seq_dir, explicit = _resolve_data(run, data, cfg)
+    seq = None
+    if seq_dir is not None and (explicit or seq_dir.is_dir()):
+        seq = open_sequence(seq_dir)  # an explicit --data that is not a sequence is an error
+    elif seq_dir is not None:
+        messages.append(f"the run's sequence {seq_dir} was not found (pass --data): no camera or ground truth")
+    else:
+        messages.append("the run names no sequence (pass --data): no camera or ground truth")
+
+    stamps, T, frame_ids, kf_rows = _trajectory(run, seq, messages)
     out.update(frame_ids=frame_ids.astype(np.int32), T_world_cam=T, camera_matrix_world=blender_matrices(T),
                keyframe_rows=kf_rows)
 
@@ -212,17 +238,10 @@ def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: 
             messages.append(f"{seq_dir}: the sequence has no ground truth: the estimate is shown unaligned, "
                             "without a ground-truth path")
         if scene_points and hasattr(seq, "scene_points"):
-            sp = seq.scene_points()
-            idx = idx0 = np.arange(len(sp))
-            if len(sp) > max_scene_points:
-                idx = np.sort(np.random.default_rng(0).choice(len(sp), max_scene_points, replace=False))
-            sp = sp[idx]
-            density = (getattr(seq, "meta", {}).get("params", {}).get("surface_density") or 2000.0) * len(idx) / len(idx0)
-            info["scene_point_spacing"] = float(1.0 / np.sqrt(density))  # metres between neighbouring samples
-            out["scene_points"] = np.stack([sp["x"], sp["y"], sp["z"]], 1).astype(np.float32)
-            out["scene_colors"] = np.stack([sp["red"], sp["green"], sp["blue"]], 1).astype(np.uint8)
+            pts, info["scene_point_spacing"] = _scene_points(seq, max_scene_points)
+            out.update(pts)
     out.update(frustums=frust, alignment=M, gt_frame_ids=gt_ids, gt_positions=gt_P, gt_camera_matrix_world=gt_M)
-    info["gaussians"] = int(len(means))
+    info["gaussians"] = int(len(out["means"]))
     out["info"] = np.array(json.dumps(info))
     out["__format__"] = np.array(BUNDLE_FORMAT)
     out["__version__"] = np.array(BUNDLE_VERSION)

@@ -35,7 +35,9 @@ def plane_map(offset=0.02):
 
 
 def test_em_step_pulls_the_map_onto_the_observed_surface():
-    cfg = MonoEMConfig()
+    from slam_core.monoem.config import EMParams
+
+    cfg = MonoEMConfig().params(EMParams)
     gm = plane_map(0.02)
     for _ in range(5):
         gm, unexplained, st = gmm.em_step(gm, plane_obs(seed=_), cfg)

@@ -10,7 +10,7 @@ import torch
 
 from slam_core.camera import PinholeCamera
 from slam_core.s3po import align
-from slam_core.s3po.config import S3POConfig
+from slam_core.s3po.config import PatchScaleParams, S3POConfig
 from slam_core.s3po.model import TrainableGaussians
 from tests.conftest import run_cli
 
@@ -38,7 +38,7 @@ def test_patch_scale_recovers_the_scale_under_noise_and_outliers(true_s):
     bad = rng.random(D_r.shape) < 0.1            # 10% wild pixels (flying pixels, wrong depth)
     D_p[bad] *= rng.uniform(0.3, 3.0, bad.sum())
     valid = np.ones_like(D_r, bool)
-    sa = align.patch_scale(D_r, D_p, valid, S3POConfig())
+    sa = align.patch_scale(D_r, D_p, valid, S3POConfig().params(PatchScaleParams))
     assert abs(sa.scale / true_s - 1) < 0.02, sa
     assert sa.patches_kept > 10 and sa.correct_frac >= 0.01
     # a naive global ratio of means is pulled away by the outliers
@@ -49,7 +49,7 @@ def test_patch_scale_reports_failure_on_unrelated_depth():
     rng = np.random.default_rng(2)
     D_r = _street_depth()
     D_p = rng.uniform(1, 30, D_r.shape)  # nothing in common
-    sa = align.patch_scale(D_r, D_p, np.ones_like(D_r, bool), S3POConfig())
+    sa = align.patch_scale(D_r, D_p, np.ones_like(D_r, bool), S3POConfig().params(PatchScaleParams))
     assert sa.correct_frac < S3POConfig().min_correct_frac  # the caller falls back to matches
 
 

@@ -12,6 +12,34 @@ MODES = ("full", "naive", "icp-append")
 BASELINES = MODES[1:]
 
 
+@dataclass(frozen=True)
+class EMParams:
+    """What one EM step reads (``gmm.em_step``); ``MonoEMConfig.params(EMParams)`` fills it."""
+    em_knn: int
+    min_scale: float
+    point_sigma_rel: float
+    gate_chi2: float
+    gate_normal_deg: float
+    w_normal: float
+    w_feature: float
+    min_quality: float
+    eta_min: float
+    eta_max: float
+
+
+@dataclass(frozen=True)
+class RasterRefineParams:
+    """What the rasterization step reads (``gmm.raster_refine``)."""
+    merge_k: int
+    coverage_alpha: float
+    merge_chi2_2d: float
+    merge_depth_rel: float
+    min_scale: float
+    eta_min: float
+    eta_max: float
+    new_voxel: float
+
+
 @dataclass
 class MonoEMConfig(SLAMConfig):
     buffer_size: int = 4           # FIFO of past frames fed to the prior with the current one

@@ -8,6 +8,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from slam_core.gaussians import GaussianMap
+from slam_core.monoem.config import EMParams, RasterRefineParams
 from slam_core.geometry.rotations import quat_wxyz_from_matrix
 from slam_core.slam.points import Observation
 
@@ -96,7 +97,7 @@ def gaussians_from_clusters(obs: Observation, labels: np.ndarray, centres: np.nd
     return gm
 
 
-def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.ndarray, dict]:
+def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[GaussianMap, np.ndarray, dict]:
     """One E-step and online M-step of the observation (world frame) against the map.
 
     Returns the updated map, a mask of the points no Gaussian explains (candidates for new Gaussians),
@@ -112,23 +113,23 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     lam = gm.scales.double().numpy() ** 2
     S = np.einsum("nij,nj,nkj->nik", Rg, lam, Rg)
     nrm = gm.normals.double().numpy()
-    k = min(cfg.em_knn, len(gm))
+    k = min(params.em_knn, len(gm))
     _, nn = cKDTree(mu).query(obs.pts, k=k)
     nn = nn.reshape(n, k)
     z = obs.z if obs.z is not None else np.ones(n)
-    sig2 = (cfg.point_sigma_rel * z) ** 2 + cfg.min_scale**2  # measurement noise grows with depth
+    sig2 = (params.point_sigma_rel * z) ** 2 + params.min_scale**2  # measurement noise grows with depth
     d = obs.pts[:, None, :] - mu[nn]
     # (Sigma_j + sigma_i^2 I)^-1 in Sigma_j's eigenbasis: d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2)
     dl = np.einsum("nkji,nkj->nki", Rg[nn], d)
     d2 = np.sum(dl * dl / (lam[nn] + sig2[:, None, None]), axis=2)
     ncos = np.einsum("ni,nki->nk", obs.normals, nrm[nn])
-    gate = (d2 < cfg.gate_chi2) & (ncos > np.cos(np.radians(cfg.gate_normal_deg)))
-    score = -0.5 * d2 + cfg.w_normal * ncos
+    gate = (d2 < params.gate_chi2) & (ncos > np.cos(np.radians(params.gate_normal_deg)))
+    score = -0.5 * d2 + params.w_normal * ncos
     if obs.feats is not None and gm.features is not None:
         F = gm.features.numpy()
         fo = np.asarray(obs.feats, np.float32)
         fcos = np.stack([np.einsum("nd,nd->n", fo, F[nn[:, c]]) for c in range(k)], 1)  # one candidate at a time
-        score = score + cfg.w_feature * fcos
+        score = score + params.w_feature * fcos
     score = np.where(gate, score, -np.inf)
     best = score.max(1)
     has = np.isfinite(best)
@@ -137,7 +138,7 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     r[has] /= r[has].sum(1, keepdims=True)
     # quality: how well the best candidate explains the point (1 at the mean, exp(-d2/2) falling)
     q = np.where(has, np.exp(-0.5 * np.where(gate, d2, np.inf).min(1)), 0.0)
-    fuse = has & (q >= cfg.min_quality)
+    fuse = has & (q >= params.min_quality)
     unexplained = ~has
     w = r[fuse] * obs.conf[fuse, None]
     idx = nn[fuse].ravel()
@@ -164,11 +165,11 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     ev = np.linalg.eigvalsh(St)[:, 1:]  # the two non-zero (tangential) eigenvalues
     iso = np.clip(ev[:, 0] / np.maximum(ev[:, 1], 1e-12), 0, 1)
     Nj = gm.weight.double().numpy()[touched]
-    eta = np.clip(iso * R[touched] / (Nj + R[touched]), cfg.eta_min, cfg.eta_max)
+    eta = np.clip(iso * R[touched] / (Nj + R[touched]), params.eta_min, params.eta_max)
     new_mu = (1 - eta)[:, None] * mu[touched] + eta[:, None] * xbar
     Dn = xbar - mu[touched]
     Sc = Sx - np.einsum("ni,nj->nij", Dn, Dn)  # scatter around xbar
-    new_S = (1 - eta)[:, None, None] * S[touched] + eta[:, None, None] * (Sc + cfg.min_scale**2 * np.eye(3))
+    new_S = (1 - eta)[:, None, None] * S[touched] + eta[:, None, None] * (Sc + params.min_scale**2 * np.eye(3))
     cx = np.stack([np.bincount(idx, wf * np.repeat(obs.colors[fuse][:, c], k), minlength=m) for c in range(3)], 1)
     nx = np.stack([np.bincount(idx, wf * np.repeat(obs.normals[fuse][:, c], k), minlength=m) for c in range(3)], 1)
     cbar = cx[touched] / R[touched, None]
@@ -177,7 +178,7 @@ def em_step(gm: GaussianMap, obs: Observation, cfg) -> tuple[GaussianMap, np.nda
     new_c = (1 - eta)[:, None] * col[touched] + eta[:, None] * cbar
     new_n = (1 - eta)[:, None] * nrm[touched] + eta[:, None] * nbar
     new_n = _normals_from_cov(new_S, new_n)  # the flat axis of the updated covariance
-    scales, quats = _cov_to_scale_rot(new_S, cfg.min_scale)
+    scales, quats = _cov_to_scale_rot(new_S, params.min_scale)
     t = torch.from_numpy(np.nonzero(touched)[0])
     gm.means[t] = torch.tensor(new_mu, dtype=gm.means.dtype)
     gm.scales[t] = torch.tensor(scales, dtype=gm.scales.dtype)
@@ -203,7 +204,7 @@ def voxel_clusters(pts: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarra
 
 
 def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, camera, T_world_cam: np.ndarray,
-                  cfg, kf: int) -> tuple[GaussianMap, dict]:
+                  params: RasterRefineParams, kf: int) -> tuple[GaussianMap, dict]:
     """Image-space step for the points EM left unexplained: render the map from the current pose;
     where the map has no opacity the points make new Gaussians (voxel clusters); where it has, each
     point merges into up to k of the pixel's top contributors that pass a 2D Mahalanobis test and
@@ -214,11 +215,11 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
         return gm, stats
     T = torch.from_numpy(T_world_cam).float()
     if len(gm):
-        out = gm.render(camera, T, topk=cfg.merge_k)
+        out = gm.render(camera, T, topk=params.merge_k)
         u = np.clip(np.round(cand.uv[:, 0]).astype(int), 0, camera.width - 1)
         v = np.clip(np.round(cand.uv[:, 1]).astype(int), 0, camera.height - 1)
         alpha = out.alpha.numpy()[v, u]
-        covered = alpha >= cfg.coverage_alpha
+        covered = alpha >= params.coverage_alpha
         merged = np.zeros(len(cand), bool)
         if covered.any():
             ids = out.topk_ids.numpy()[v[covered], u[covered]]          # [M, k]
@@ -233,7 +234,7 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
             dv = uv[:, None, 1] - m2d[safe, 1]
             d2 = con[safe, 0] * du * du + 2 * con[safe, 1] * du * dv + con[safe, 2] * dv * dv
             dz = np.abs(zp[:, None] - zg[safe])
-            passed = ok & (d2 < cfg.merge_chi2_2d) & (dz < cfg.merge_depth_rel * zp[:, None] + cfg.min_scale)
+            passed = ok & (d2 < params.merge_chi2_2d) & (dz < params.merge_depth_rel * zp[:, None] + params.min_scale)
             rows = np.nonzero(passed.any(1))[0]
             if len(rows):
                 cov_idx = np.nonzero(covered)[0]
@@ -253,7 +254,7 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
                     np.add.at(acc_x, gi, conf[sel, None] * P[sel])
                     np.add.at(acc_c, gi, conf[sel, None] * cand.colors[cov_idx[rows]][sel])
                 t = acc_w > 0
-                eta = np.clip(acc_w[t] / (Wn[t] + acc_w[t]), cfg.eta_min, cfg.eta_max)
+                eta = np.clip(acc_w[t] / (Wn[t] + acc_w[t]), params.eta_min, params.eta_max)
                 mu[t] = (1 - eta)[:, None] * mu[t] + eta[:, None] * (acc_x[t] / acc_w[t, None])
                 col[t] = (1 - eta)[:, None] * col[t] + eta[:, None] * (acc_c[t] / acc_w[t, None])
                 ti = torch.from_numpy(np.nonzero(t)[0])
@@ -267,8 +268,8 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
         new_mask = np.ones(len(cand), bool)
     newp = cand.select(new_mask)
     if len(newp) >= 3:
-        labels, cen = voxel_clusters(newp.pts, cfg.new_voxel)
-        add = gaussians_from_clusters(newp, labels, cen, cfg.min_scale, kf)
+        labels, cen = voxel_clusters(newp.pts, params.new_voxel)
+        add = gaussians_from_clusters(newp, labels, cen, params.min_scale, kf)
         if add is not None:
             if gm.features is None and add.features is not None:
                 add.features = None

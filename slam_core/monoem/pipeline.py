@@ -12,7 +12,7 @@ from slam_core.gaussians import GaussianMap
 from slam_core.geometry.lie import umeyama
 from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, sim3_to_rigid, transform_points
 from slam_core.monoem import gmm
-from slam_core.monoem.config import MODES, MonoEMConfig
+from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
 from slam_core.registration import PointSet, RegistrationError, colored_icp
 from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
@@ -42,6 +42,7 @@ class MonoEMGS:
         if mode not in MODES:
             raise ValueError(f"unknown MonoEM-GS mode {mode!r}")
         self.cfg, self.camera, self.prior, self.features, self.mode = cfg, camera, prior, features, mode
+        self.em_params, self.raster_params = cfg.params(EMParams), cfg.params(RasterRefineParams)
         self._cloud: list = []
         self.map: GaussianMap | None = None
         self.anchor = None
@@ -159,9 +160,10 @@ class MonoEMGS:
         elif fuse:
             if cfg.em_subsample > 1:
                 world = world.select(np.arange(len(world)) % cfg.em_subsample == 0)
-            self.map, unexplained, em = gmm.em_step(self.map, world, cfg)
+            self.map, unexplained, em = gmm.em_step(self.map, world, self.em_params)
             t0 = self._tick("em", t0)
-            self.map, rs = gmm.raster_refine(self.map, world, unexplained, self.camera, T, cfg, kf=frame.index)
+            self.map, rs = gmm.raster_refine(self.map, world, unexplained, self.camera, T, self.raster_params,
+                                             kf=frame.index)
             self._tick("raster", t0)
             stats.update(em)
             stats.update(rs)

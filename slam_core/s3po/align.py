@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_core.geometry.poses import transform_points
+from slam_core.s3po.config import PatchScaleParams
 
 
 @dataclass
@@ -24,7 +25,8 @@ def _patches(a: np.ndarray, p: int) -> np.ndarray:
     return a[:h, :w].reshape(h // p, p, w // p, p).swapaxes(1, 2).reshape(-1, p * p)
 
 
-def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: float | None = None) -> ScaleAlignment:
+def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, params: PatchScaleParams,
+                s0: float | None = None) -> ScaleAlignment:
     """Scale ``s`` such that ``s * D_p`` agrees with ``D_r`` (z-depth maps, [H, W]).
 
     ``s0``: the starting scale; None = the median ratio D_r / D_p over the valid pixels (upstream
@@ -34,7 +36,7 @@ def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: fl
     calls a pixel correct if the normalised depths differ by less than ``z_correct``, and sets
     s = mean(D_r[correct]) / mean(D_p[correct]). Stops when s changes by less than ``align_tol``.
     """
-    p = cfg.patch
+    p = params.patch
     R, P, V = _patches(D_r, p).astype(np.float64), _patches(D_p, p).astype(np.float64), _patches(valid, p)
     # patches with at least 90% valid pixels (the map renders holes); statistics over the valid ones
     full = V.mean(1) >= 0.9
@@ -53,17 +55,17 @@ def patch_scale(D_r: np.ndarray, D_p: np.ndarray, valid: np.ndarray, cfg, s0: fl
     sp0 = np.sqrt(np.maximum(mean(P * P) - mp0**2, 0))
     zr = (R - mr[:, None]) / np.maximum(sr[:, None], 1e-9)
     zp = (P - mp0[:, None]) / np.maximum(sp0[:, None], 1e-9)   # scale-invariant
-    correct_all = (np.abs(zr - zp) < cfg.z_correct) & (V > 0)
-    for it in range(1, cfg.align_iters + 1):
+    correct_all = (np.abs(zr - zp) < params.z_correct) & (V > 0)
+    for it in range(1, params.align_iters + 1):
         mp, sp = s * mp0, s * sp0
-        keep = (np.abs(mr - mp) < cfg.patch_mean_tol * mp) & (np.abs(sr - sp) < cfg.patch_std_tol * np.maximum(sp, 1e-9))
+        keep = (np.abs(mr - mp) < params.patch_mean_tol * mp) & (np.abs(sr - sp) < params.patch_std_tol * np.maximum(sp, 1e-9))
         kept = int(keep.sum())
         c = correct_all & keep[:, None]
         frac = float(c.sum()) / n_valid
-        if frac < cfg.min_correct_frac:
+        if frac < params.min_correct_frac:
             return ScaleAlignment(s, it, frac, kept)
         s_new = float(R[c].mean() / P[c].mean())
-        done = abs(s_new - s) < cfg.align_tol
+        done = abs(s_new - s) < params.align_tol
         s = s_new
         if done:
             break

@@ -14,6 +14,18 @@ ALIGN_REFERENCES = ("frame", "keyframe", "keyframe-target")
 LIFT_DEPTHS = ("render", "hybrid")
 
 
+@dataclass(frozen=True)
+class PatchScaleParams:
+    """What the patch-based scale alignment reads (``align.patch_scale``)."""
+    patch: int
+    z_correct: float
+    align_iters: int
+    patch_mean_tol: float
+    patch_std_tol: float
+    min_correct_frac: float
+    align_tol: float
+
+
 @dataclass
 class S3POConfig(SLAMConfig):
     prior_profile: str = "mast3r"

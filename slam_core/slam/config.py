@@ -78,6 +78,11 @@ class SLAMConfig:
             if f.name in unit and v > 1:
                 raise ConfigError(f"{where} must lie in [0, 1], got {v!r}")
 
+    def params(self, cls):
+        """The narrow parameter object ``cls`` (a dataclass whose fields are some of this config's),
+        filled from this config: an algorithm function takes only what it reads."""
+        return cls(**{f.name: getattr(self, f.name) for f in fields(cls)})
+
     def to_dict(self) -> dict:
         return asdict(self)
 
