@@ -112,6 +112,24 @@ class GaussianMap:
             out[fl.name] = None if a is None else torch.cat([a, b.to(a.device, a.dtype)])
         return GaussianMap(**out)
 
+    # ------------------------------------------------------------------ row access (in place, for fusion)
+    def rows(self, idx: np.ndarray, *names: str) -> tuple[np.ndarray, ...]:
+        """float64 numpy copies of the fields ``names`` at the rows ``idx`` (integer indices): what a
+        fusion step reads, without converting the whole map."""
+        t = torch.from_numpy(np.asarray(idx, dtype=np.int64))
+        return tuple(getattr(self, n)[t].detach().double().cpu().numpy() for n in names)
+
+    def update_rows(self, idx: np.ndarray, add: dict | None = None, **values) -> None:
+        """Write ``values`` (field -> array [len(idx), ...]) into the rows ``idx`` in place, and add
+        ``add`` (field -> array or scalar) to those rows' fields (weights, observation counts)."""
+        t = torch.from_numpy(np.asarray(idx, dtype=np.int64))
+        for name, v in values.items():
+            dst = getattr(self, name)
+            dst[t] = torch.as_tensor(np.asarray(v), dtype=dst.dtype)
+        for name, v in (add or {}).items():
+            dst = getattr(self, name)
+            dst[t] += torch.as_tensor(np.asarray(v), dtype=dst.dtype) if np.ndim(v) else v
+
     def bbox_indices(self, lo, hi) -> torch.Tensor:
         lo = torch.as_tensor(lo, dtype=self.means.dtype, device=self.means.device)
         hi = torch.as_tensor(hi, dtype=self.means.dtype, device=self.means.device)

@@ -71,3 +71,22 @@ def test_unknown_systems_and_variants_are_one_line_errors(indoor_seq, tmp_path):
         driver.run_system("monoem", indoor_seq, tmp_path / "r", monoem.config.from_overrides({"max_frames": 4}),
                           progress=False)
     assert not (tmp_path / "r").exists()  # nothing written for a run that never started
+
+
+def test_keyframe_buffer_fifo_replace_and_keep():
+    from slam_core.slam.buffer import KeyframeBuffer
+
+    b = KeyframeBuffer(3)
+    assert [b.push(i, f"f{i}") for i in (0, 2, 4)] == [[], [], []]
+    assert b.push(6, "f6") == [0] and b.indices() == [2, 4, 6] and b.oldest == "f2" and b.newest == "f6"
+    assert b.replace_newest(7, "f7") == 6 and list(b) == ["f2", "f4", "f7"] and 6 not in b and b[7] == "f7"
+    with pytest.raises(ValueError, match="already in the buffer"):
+        b.push(7, "again")
+    b.keep([4, 7, 99])
+    assert b.indices() == [4, 7] and len(b) == 2
+    unbounded = KeyframeBuffer()
+    for i in range(50):
+        assert unbounded.push(i, i) == []
+    assert len(unbounded) == 50
+    with pytest.raises(ValueError):
+        KeyframeBuffer(0)

@@ -91,31 +91,31 @@ def test_lift_matches_gives_points_that_project_back():
 
 
 def test_trainable_gaussians_keep_adam_state_aligned_through_edits():
-    tg = TrainableGaussians({"means": 0.01, "log_scales": 0.01, "quats": 0.01, "logit_opacity": 0.01, "colors": 0.01})
+    tg = TrainableGaussians({"means": 0.01, "scales": 0.01, "rotations": 0.01, "opacities": 0.01, "colors": 0.01})
     tg.add(np.arange(15, dtype=float).reshape(5, 3), np.full(5, 0.1), np.full((5, 3), 0.5), 0.5, kf=0)
     loss = (tg.means * torch.arange(5.0)[:, None]).sum()
     loss.backward()
     tg.step()
-    st = tg.opt.state[tg.p["means"]]["exp_avg"].clone()
+    st = tg.opt.state[tg.raw["means"]]["exp_avg"].clone()
     uid = tg.uid.clone()
     tg.remove(torch.tensor([False, True, False, True, False]))
     assert len(tg) == 3 and tg.uid.tolist() == uid[[0, 2, 4]].tolist()
-    np.testing.assert_allclose(tg.opt.state[tg.p["means"]]["exp_avg"].numpy(), st[[0, 2, 4]].numpy())
+    np.testing.assert_allclose(tg.opt.state[tg.raw["means"]]["exp_avg"].numpy(), st[[0, 2, 4]].numpy())
     tg.add(np.zeros((2, 3)), np.full(2, 0.1), np.zeros((2, 3)), 0.5, kf=1)
     assert len(tg) == 5 and tg.kf_birth.tolist() == [0, 0, 0, 1, 1] and len(set(tg.uid.tolist())) == 5
-    assert tg.opt.state[tg.p["means"]]["exp_avg"].shape == (5, 3)
-    assert float(tg.opt.state[tg.p["means"]]["exp_avg"][3:].abs().sum()) == 0
+    assert tg.opt.state[tg.raw["means"]]["exp_avg"].shape == (5, 3)
+    assert float(tg.opt.state[tg.raw["means"]]["exp_avg"][3:].abs().sum()) == 0
 
 
 def test_densify_clones_small_and_splits_large_hot_gaussians():
-    tg = TrainableGaussians({"means": 0.01, "log_scales": 0.01, "quats": 0.01, "logit_opacity": 0.01, "colors": 0.01})
+    tg = TrainableGaussians({"means": 0.01, "scales": 0.01, "rotations": 0.01, "opacities": 0.01, "colors": 0.01})
     tg.add(np.array([[0, 0, 5.0], [1, 0, 5.0], [2, 0, 5.0]]), np.array([0.01, 1.0, 0.01]), np.full((3, 3), 0.5), 0.5, 0)
     tg.grad_accum[:] = torch.tensor([1.0, 1.0, 0.0])
     tg.grad_count[:] = 1
     cloned, split, pruned = tg.densify_and_prune(0.5, extent=10.0, min_opacity=0.005)
     assert (cloned, split) == (1, 1)
     assert len(tg) == 3 + 1 + 2 - 1  # + clone + two children - the split parent
-    s = tg.scales().detach().max(-1).values
+    s = tg.scales.detach().max(-1).values
     assert float(s.max()) == pytest.approx(1.0 / 1.6, rel=1e-5)
 
 
@@ -240,3 +240,25 @@ def test_s3po_bad_input_is_one_line(drive_tiny, tmp_path):
     assert r.returncode == 2 and "one baseline" in r.stderr
     r = run_cli("run", "s3po", "--data", tmp_path / "missing", "--out", tmp_path / "z")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_trainable_map_speaks_gaussian_maps_vocabulary():
+    """Same field names as GaussianMap; each activation in one place; to_map carries the values over."""
+    from dataclasses import fields as dc_fields
+
+    from slam_core.gaussians import GaussianMap
+    from slam_core.s3po.model import _PARAMS, ACTIVATIONS
+
+    names = {f.name for f in dc_fields(GaussianMap)}
+    assert set(_PARAMS) <= names and set(ACTIVATIONS) == set(_PARAMS) and "n_obs" in names
+    tg = TrainableGaussians({k: 0.01 for k in _PARAMS})
+    tg.add(np.random.default_rng(0).normal(size=(6, 3)), np.full(6, 0.05), np.full((6, 3), 0.7), 0.8, kf=2)
+    tg.n_obs += 3
+    gm = tg.to_map()
+    for k in ("means", "scales", "opacities", "colors"):
+        torch.testing.assert_close(getattr(gm, k), getattr(tg, k).detach())
+    torch.testing.assert_close(gm.opacities, torch.full((6,), 0.8))
+    torch.testing.assert_close(gm.scales, torch.full((6, 3), 0.05))
+    assert gm.n_obs.tolist() == [3] * 6 and gm.kf_birth.tolist() == [2] * 6
+    for k, (act, inv) in ACTIVATIONS.items():  # raw -> value -> raw is the identity
+        torch.testing.assert_close(inv(act(tg.raw[k].detach())), tg.raw[k].detach(), atol=1e-5, rtol=1e-5)

@@ -109,20 +109,22 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
     mu = gm.means.double().numpy()
-    Rg = quat_to_rotmat(gm.rotations.double()).numpy()      # Sigma_j = R_j diag(s_j^2) R_j^T
-    lam = gm.scales.double().numpy() ** 2
-    S = np.einsum("nij,nj,nkj->nik", Rg, lam, Rg)
-    nrm = gm.normals.double().numpy()
     k = min(params.em_knn, len(gm))
     _, nn = cKDTree(mu).query(obs.pts, k=k)
     nn = nn.reshape(n, k)
+    # only the candidates' rows are read (and only the touched ones written back): no whole-map copies
+    cand = np.unique(nn)
+    at = np.searchsorted(cand, nn)                           # nn as positions in cand
+    Rg = quat_to_rotmat(gm.rotations[torch.from_numpy(cand)].double()).numpy()  # Sigma_j = R_j diag(s_j^2) R_j^T
+    lam, nrm = gm.rows(cand, "scales", "normals")
+    lam = lam ** 2
     z = obs.z if obs.z is not None else np.ones(n)
     sig2 = (params.point_sigma_rel * z) ** 2 + params.min_scale**2  # measurement noise grows with depth
     d = obs.pts[:, None, :] - mu[nn]
     # (Sigma_j + sigma_i^2 I)^-1 in Sigma_j's eigenbasis: d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2)
-    dl = np.einsum("nkji,nkj->nki", Rg[nn], d)
-    d2 = np.sum(dl * dl / (lam[nn] + sig2[:, None, None]), axis=2)
-    ncos = np.einsum("ni,nki->nk", obs.normals, nrm[nn])
+    dl = np.einsum("nkji,nkj->nki", Rg[at], d)
+    d2 = np.sum(dl * dl / (lam[at] + sig2[:, None, None]), axis=2)
+    ncos = np.einsum("ni,nki->nk", obs.normals, nrm[at])
     gate = (d2 < params.gate_chi2) & (ncos > np.cos(np.radians(params.gate_normal_deg)))
     score = -0.5 * d2 + params.w_normal * ncos
     if obs.feats is not None and gm.features is not None:
@@ -158,35 +160,31 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
         for b in range(a, 3):
             Sx[:, a, b] = Sx[:, b, a] = np.bincount(idx, wf * Dx[:, a] * Dx[:, b], minlength=m)
     Sx = Sx[touched] / R[touched, None, None]
-    n_t = nrm[touched]
+    rows_t = np.nonzero(touched)[0]
+    at_t = np.searchsorted(cand, rows_t)                     # touched rows are candidates
+    S_t = np.einsum("nij,nj,nkj->nik", Rg[at_t], lam[at_t], Rg[at_t])
+    n_t = nrm[at_t]
     # isotropy: ratio of the two tangential eigenvalues of the support (1 = evenly spread around the mean)
     Pt = np.eye(3) - n_t[:, :, None] * n_t[:, None, :]
     St = Pt @ Sx @ Pt
     ev = np.linalg.eigvalsh(St)[:, 1:]  # the two non-zero (tangential) eigenvalues
     iso = np.clip(ev[:, 0] / np.maximum(ev[:, 1], 1e-12), 0, 1)
-    Nj = gm.weight.double().numpy()[touched]
+    col_t, Nj = gm.rows(rows_t, "colors", "weight")
     eta = np.clip(iso * R[touched] / (Nj + R[touched]), params.eta_min, params.eta_max)
     new_mu = (1 - eta)[:, None] * mu[touched] + eta[:, None] * xbar
     Dn = xbar - mu[touched]
     Sc = Sx - np.einsum("ni,nj->nij", Dn, Dn)  # scatter around xbar
-    new_S = (1 - eta)[:, None, None] * S[touched] + eta[:, None, None] * (Sc + params.min_scale**2 * np.eye(3))
+    new_S = (1 - eta)[:, None, None] * S_t + eta[:, None, None] * (Sc + params.min_scale**2 * np.eye(3))
     cx = np.stack([np.bincount(idx, wf * np.repeat(obs.colors[fuse][:, c], k), minlength=m) for c in range(3)], 1)
     nx = np.stack([np.bincount(idx, wf * np.repeat(obs.normals[fuse][:, c], k), minlength=m) for c in range(3)], 1)
     cbar = cx[touched] / R[touched, None]
     nbar = nx[touched] / R[touched, None]
-    col = gm.colors.double().numpy()
-    new_c = (1 - eta)[:, None] * col[touched] + eta[:, None] * cbar
-    new_n = (1 - eta)[:, None] * nrm[touched] + eta[:, None] * nbar
+    new_c = (1 - eta)[:, None] * col_t + eta[:, None] * cbar
+    new_n = (1 - eta)[:, None] * n_t + eta[:, None] * nbar
     new_n = _normals_from_cov(new_S, new_n)  # the flat axis of the updated covariance
     scales, quats = _cov_to_scale_rot(new_S, params.min_scale)
-    t = torch.from_numpy(np.nonzero(touched)[0])
-    gm.means[t] = torch.tensor(new_mu, dtype=gm.means.dtype)
-    gm.scales[t] = torch.tensor(scales, dtype=gm.scales.dtype)
-    gm.rotations[t] = torch.tensor(quats, dtype=gm.rotations.dtype)
-    gm.colors[t] = torch.tensor(np.clip(new_c, 0, 1), dtype=gm.colors.dtype)
-    gm.normals[t] = torch.tensor(new_n, dtype=gm.normals.dtype)
-    gm.weight[t] += torch.tensor(R[touched], dtype=gm.weight.dtype)
-    gm.n_obs[t] += 1
+    gm.update_rows(rows_t, means=new_mu, scales=scales, rotations=quats, colors=np.clip(new_c, 0, 1), normals=new_n,
+                   add={"weight": R[touched], "n_obs": 1})
     return gm, unexplained, {"fused": int(fuse.sum()), "unexplained": int(unexplained.sum()),
                              "suppressed": int((has & ~fuse).sum()), "updated": int(touched.sum()),
                              "mean_eta": float(eta.mean())}
@@ -241,9 +239,6 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
                 P = cand.pts[cov_idx[rows]]
                 conf = cand.conf[cov_idx[rows]]
                 g_ids = np.where(passed[rows], ids[rows], -1)
-                mu = gm.means.double().numpy()
-                col = gm.colors.double().numpy()
-                Wn = gm.weight.double().numpy()
                 acc_w = np.zeros(len(gm))
                 acc_x = np.zeros((len(gm), 3))
                 acc_c = np.zeros((len(gm), 3))
@@ -254,13 +249,12 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
                     np.add.at(acc_x, gi, conf[sel, None] * P[sel])
                     np.add.at(acc_c, gi, conf[sel, None] * cand.colors[cov_idx[rows]][sel])
                 t = acc_w > 0
-                eta = np.clip(acc_w[t] / (Wn[t] + acc_w[t]), params.eta_min, params.eta_max)
-                mu[t] = (1 - eta)[:, None] * mu[t] + eta[:, None] * (acc_x[t] / acc_w[t, None])
-                col[t] = (1 - eta)[:, None] * col[t] + eta[:, None] * (acc_c[t] / acc_w[t, None])
-                ti = torch.from_numpy(np.nonzero(t)[0])
-                gm.means[ti] = torch.tensor(mu[t], dtype=gm.means.dtype)
-                gm.colors[ti] = torch.tensor(np.clip(col[t], 0, 1), dtype=gm.colors.dtype)
-                gm.weight[ti] += torch.tensor(acc_w[t], dtype=gm.weight.dtype)
+                ti = np.nonzero(t)[0]
+                mu, col, Wn = gm.rows(ti, "means", "colors", "weight")  # only the rows merged into
+                eta = np.clip(acc_w[t] / (Wn + acc_w[t]), params.eta_min, params.eta_max)
+                mu = (1 - eta)[:, None] * mu + eta[:, None] * (acc_x[t] / acc_w[t, None])
+                col = (1 - eta)[:, None] * col + eta[:, None] * (acc_c[t] / acc_w[t, None])
+                gm.update_rows(ti, means=mu, colors=np.clip(col, 0, 1), add={"weight": acc_w[t]})
                 merged[cov_idx[rows]] = True
                 stats["merged"] = int(len(rows))
         new_mask = ~merged

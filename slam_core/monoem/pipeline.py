@@ -4,7 +4,6 @@ foundation model's dense predictions, localised by ICP + coloured ICP. docs/mono
 from __future__ import annotations
 
 import time
-from collections import deque
 
 import numpy as np
 
@@ -14,6 +13,7 @@ from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, s
 from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
 from slam_core.registration import PointSet, RegistrationError, colored_icp
+from slam_core.slam.buffer import KeyframeBuffer
 from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
 
@@ -46,7 +46,7 @@ class MonoEMGS:
         self._cloud: list = []
         self.map: GaussianMap | None = None
         self.anchor = None
-        self.buffer: deque = deque(maxlen=cfg.buffer_size)
+        self.buffer: KeyframeBuffer = KeyframeBuffer(cfg.buffer_size)  # the prior's past inputs, oldest first
         self.world_pts: dict[int, np.ndarray] = {}   # per buffered frame: its prediction in the world, [H, W, 3]
         self.poses: dict[int, np.ndarray] = {}
         self.results: list[FrameResult] = []
@@ -77,7 +77,7 @@ class MonoEMGS:
             self.poses[f.index] = T
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             obs_all.append(self._obs(p, f).transformed(T))
-            self.buffer.append(f)
+            self.buffer.push(f.index, f)
             out.append(FrameResult(f.index, T, FrameStatus.INIT, True))
         from slam_core.slam.points import Observation
 
@@ -95,7 +95,7 @@ class MonoEMGS:
     def step(self, frame) -> FrameResult:
         cfg = self.cfg
         t0 = time.perf_counter()
-        last = self.buffer[-1]
+        last = self.buffer.newest
         batch_frames = [self.anchor, *self.buffer, frame]
         try:
             batch = self.prior.predict(batch_frames)
@@ -209,11 +209,10 @@ class MonoEMGS:
 
     def _push(self, frame):
         if (self.n_frames % self.cfg.input_stride) == 0 or len(self.buffer) < self.cfg.buffer_size:
-            self.buffer.append(frame)
+            self.buffer.push(frame.index, frame)
         else:  # keep the newest tracked frame as the overlap frame of the next batch
-            self.buffer[-1] = frame
-        keep = {f.index for f in self.buffer}
-        for i in [i for i in self.world_pts if i not in keep]:
+            self.buffer.replace_newest(frame.index, frame)
+        for i in [i for i in self.world_pts if i not in self.buffer]:
             del self.world_pts[i]
 
     def _const_velocity(self) -> np.ndarray:

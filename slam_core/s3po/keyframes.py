@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from slam_core.slam.buffer import KeyframeBuffer
+
 
 @dataclass
 class Keyframe:
@@ -29,7 +31,7 @@ class KeyframeWindow:
         self.cfg = cfg
         self.keyframes: list[Keyframe] = []
         self.window: list[int] = []
-        self.frames: dict = {}            # frame index -> frame, for the window keyframes (prior batches)
+        self.frames: KeyframeBuffer = KeyframeBuffer()  # the window keyframes' input frames (prior batches)
         self.filled = False               # the window has held window_size keyframes once
 
     def __len__(self) -> int:
@@ -43,7 +45,8 @@ class KeyframeWindow:
     def start(self, kf: Keyframe, frame) -> None:
         self.keyframes.append(kf)
         self.window = [0]
-        self.frames = {frame.index: frame}
+        self.frames = KeyframeBuffer()
+        self.frames.push(frame.index, frame)
 
     def is_keyframe(self, T, vis_cur: np.ndarray, last: Keyframe) -> tuple[bool, float]:
         """MonoGS: a new keyframe when covisibility (IoU of the Gaussians seen) drops below kf_overlap
@@ -62,7 +65,7 @@ class KeyframeWindow:
         the first time the window is full (mapping then runs its longer schedule)."""
         cfg = self.cfg
         new_pos = len(self.keyframes) - 1
-        self.frames[frame.index] = frame
+        self.frames.push(frame.index, frame)
         self.window.insert(0, new_pos)
         new = self.keyframes[new_pos]
         # evict (oldest first) window keyframes that overlap the newest too little; the two newest stay
@@ -87,4 +90,4 @@ class KeyframeWindow:
 
     def keep_window_frames(self) -> None:
         """Forget the input frames of keyframes that left the window."""
-        self.frames = {self.keyframes[p].index: self.frames[self.keyframes[p].index] for p in self.window}
+        self.frames.keep(self.keyframes[p].index for p in self.window)

@@ -55,7 +55,7 @@ class Mapper:
                 o.projected.means2d.retain_grad()
         loss.backward()
         extra = [q for g in extra_opt.param_groups for q in g["params"]] if extra_opt is not None else []
-        for prm in [*model.p.values(), *extra]:  # a degenerate Gaussian's NaN gradient must not reach the map
+        for prm in [*model.raw.values(), *extra]:  # a degenerate Gaussian's NaN gradient must not reach the map
             if prm.grad is not None:
                 torch.nan_to_num_(prm.grad, nan=0.0, posinf=0.0, neginf=0.0)
         for o in outs:
@@ -83,8 +83,8 @@ class Mapper:
                              f"confident pixels; cannot initialise")
         med = float(np.median(pf.depth[conf_ok]))
         view.extent = med
-        lrs = {"means": cfg.lr_means * med, "log_scales": cfg.lr_scales, "quats": cfg.lr_rotations,
-               "logit_opacity": cfg.lr_opacity, "colors": cfg.lr_colors}
+        lrs = {"means": cfg.lr_means * med, "scales": cfg.lr_scales, "rotations": cfg.lr_rotations,
+               "opacities": cfg.lr_opacity, "colors": cfg.lr_colors}
         view.model = TrainableGaussians(lrs)
         depth = pf.depth.astype(np.float32)
         sky = (pf.conf < cfg.min_conf) & (pf.depth > 0)
@@ -231,11 +231,11 @@ class Mapper:
             kf = kfs.keyframes[p]
             _, _, kf.visible = self.view.geometry(kf.T_world_cam, camera=self.view.cam_track)  # visibility only
             counts += np.isin(uid, kf.visible)
-        model.n_views = torch.from_numpy(counts)
+        model.n_obs = torch.from_numpy(counts)
         newest = {len(kfs) - 1 - k for k in range(3)}
         young = np.isin(model.kf_birth.numpy(), list(newest))
         drop = (young & (counts <= cfg.prune_min_views) & ~model.far.numpy()) | (
-            model.opacities().detach().numpy() < cfg.prune_min_opacity)
+            model.opacities.detach().numpy() < cfg.prune_min_opacity)
         n = model.remove(torch.from_numpy(drop)) if len(kfs.window) >= 3 else 0
         self.ctx.tick("map_prune", t0)
         return n

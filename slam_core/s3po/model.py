@@ -1,5 +1,11 @@
-"""The trainable 3DGS map of S3PO-GS: raw parameters, one Adam optimiser whose state follows every
-insertion and removal, 3DGS densification (clone / split by view-space gradient) and pruning."""
+"""The trainable 3DGS map of S3PO-GS: a parameter view of ``GaussianMap`` (the same field names:
+means, scales, rotations, opacities, colors, n_obs, kf_birth), one Adam optimiser whose state follows
+every insertion and removal, 3DGS densification (clone / split by view-space gradient) and pruning.
+
+Each field is optimised as a raw parameter (``raw[field]``); ``ACTIVATIONS`` is the one place that
+says how a raw parameter becomes the field's value and back (scales: exp / log, opacities: sigmoid /
+logit, colours: clamped to [0, 1]; rotations stay unnormalised quaternions, which the rasterizer
+normalises, and are normalised on export)."""
 
 from __future__ import annotations
 
@@ -8,12 +14,26 @@ import torch
 
 from slam_core.gaussians import GaussianMap
 
-_PARAMS = ("means", "log_scales", "quats", "logit_opacity", "colors")
+_PARAMS = ("means", "scales", "rotations", "opacities", "colors")
 
 
 def _logit(p):
     p = torch.as_tensor(p).clamp(1e-4, 1 - 1e-4)
     return torch.log(p / (1 - p))
+
+
+def _same(x):
+    return x
+
+
+#: field -> (raw parameter -> value, value -> raw parameter)
+ACTIVATIONS = {
+    "means": (_same, _same),
+    "scales": (torch.exp, lambda s: s.clamp(min=1e-6).log()),
+    "rotations": (_same, _same),
+    "opacities": (torch.sigmoid, _logit),
+    "colors": (lambda c: c.clamp(0, 1), _same),
+}
 
 
 def knn_scales(points: np.ndarray, point_size: float, k: int = 3) -> np.ndarray:
@@ -30,43 +50,41 @@ class TrainableGaussians:
     """Parameters as leaf tensors in one ``torch.optim.Adam``; per-Gaussian bookkeeping beside them."""
 
     def __init__(self, lrs: dict[str, float]):
+        """``lrs``: the learning rate of each field's raw parameter (keys: the fields of ``_PARAMS``)."""
         self.lrs = dict(lrs)
-        self.p = {k: torch.zeros((0,) + s, requires_grad=True) for k, s in
-                  zip(_PARAMS, [(3,), (3,), (4,), (), (3,)])}
+        self.raw = {k: torch.zeros((0,) + s, requires_grad=True) for k, s in
+                    zip(_PARAMS, [(3,), (3,), (4,), (), (3,)])}
         self.kf_birth = torch.zeros(0, dtype=torch.int64)
-        self.n_views = torch.zeros(0, dtype=torch.int64)   # keyframes that saw the Gaussian
+        self.n_obs = torch.zeros(0, dtype=torch.int64)     # keyframes that saw the Gaussian
         self.far = torch.zeros(0, dtype=torch.bool)       # sky / background Gaussians (no geometry)
         self.grad_accum = torch.zeros(0)
         self.grad_count = torch.zeros(0)
         self.uid = torch.zeros(0, dtype=torch.int64)      # stable identity across edits (covisibility)
         self._next_uid = 0
-        self.opt = torch.optim.Adam([{"params": [self.p[k]], "lr": self.lrs[k], "name": k} for k in _PARAMS],
+        self.opt = torch.optim.Adam([{"params": [self.raw[k]], "lr": self.lrs[k], "name": k} for k in _PARAMS],
                                     eps=1e-15)
 
     def __len__(self):
-        return int(self.p["means"].shape[0])
+        return int(self.raw["means"].shape[0])
 
-    # ---------------------------------------------------------------- activated views
-    @property
-    def means(self):
-        return self.p["means"]
+    # ---------------------------------------------------------------- the fields (differentiable)
+    def value(self, field: str, raw: dict | None = None) -> torch.Tensor:
+        """A field's value from its raw parameter (``raw``: another set of raw rows, e.g. a subset)."""
+        return ACTIVATIONS[field][0]((raw or self.raw)[field])
 
-    def scales(self):
-        return self.p["log_scales"].exp()
-
-    def opacities(self):
-        return torch.sigmoid(self.p["logit_opacity"])
-
-    def colors(self):
-        return self.p["colors"]
+    means = property(lambda self: self.value("means"))
+    scales = property(lambda self: self.value("scales"))
+    rotations = property(lambda self: self.value("rotations"))
+    opacities = property(lambda self: self.value("opacities"))
+    colors = property(lambda self: self.value("colors"))
 
     def render(self, camera, T_world_cam, subset: torch.Tensor | None = None, **kw):
         """Render the map (or the Gaussians in the bool mask ``subset``; topk ids then index the subset)."""
         from slam_core.raster import render
 
-        p = self.p if subset is None else {k: v[subset] for k, v in self.p.items()}
-        return render(p["means"], p["quats"], p["log_scales"].exp(), torch.sigmoid(p["logit_opacity"]),
-                      p["colors"].clamp(0, 1), camera, T_world_cam, **kw)
+        raw = self.raw if subset is None else {k: v[subset] for k, v in self.raw.items()}
+        return render(*(self.value(k, raw) for k in ("means", "rotations", "scales", "opacities", "colors")),
+                      camera, T_world_cam, **kw)
 
     # ---------------------------------------------------------------- editing (keeps Adam state aligned)
     def _replace(self, new: dict[str, torch.Tensor], keep: torch.Tensor | None, n_new: int):
@@ -83,21 +101,21 @@ class TrainableGaussians:
                     st[m] = torch.cat([kept, torch.zeros((n_new,) + kept.shape[1:], dtype=kept.dtype)])
                 self.opt.state[param] = st
             group["params"][0] = param
-            self.p[k] = param
+            self.raw[k] = param
 
-    def add(self, means, scales, colors, opacity: float, kf: int, far=None, quats=None):
+    def add(self, means, scales, colors, opacity: float, kf: int, far=None, rotations=None):
         means = torch.as_tensor(means, dtype=torch.float32).reshape(-1, 3)
         n = len(means)
         if n == 0:
             return
         scales = torch.as_tensor(scales, dtype=torch.float32).reshape(n, -1).expand(n, 3)
-        q = torch.tensor([1.0, 0, 0, 0]).repeat(n, 1) if quats is None else torch.as_tensor(quats, dtype=torch.float32)
-        fresh = {"means": means, "log_scales": scales.clamp(min=1e-6).log(), "quats": q,
-                 "logit_opacity": _logit(torch.full((n,), float(opacity))),
-                 "colors": torch.as_tensor(colors, dtype=torch.float32).reshape(n, 3)}
-        self._replace({k: torch.cat([self.p[k].detach(), fresh[k]]) for k in _PARAMS}, None, n)
+        q = torch.tensor([1.0, 0, 0, 0]).repeat(n, 1) if rotations is None else torch.as_tensor(rotations, dtype=torch.float32)
+        values = {"means": means, "scales": scales, "rotations": q, "opacities": torch.full((n,), float(opacity)),
+                  "colors": torch.as_tensor(colors, dtype=torch.float32).reshape(n, 3)}
+        fresh = {k: ACTIVATIONS[k][1](v) for k, v in values.items()}
+        self._replace({k: torch.cat([self.raw[k].detach(), fresh[k]]) for k in _PARAMS}, None, n)
         self.kf_birth = torch.cat([self.kf_birth, torch.full((n,), int(kf), dtype=torch.int64)])
-        self.n_views = torch.cat([self.n_views, torch.zeros(n, dtype=torch.int64)])
+        self.n_obs = torch.cat([self.n_obs, torch.zeros(n, dtype=torch.int64)])
         self.far = torch.cat([self.far, torch.zeros(n, dtype=torch.bool) if far is None else torch.as_tensor(far).bool()])
         self.grad_accum = torch.cat([self.grad_accum, torch.zeros(n)])
         self.grad_count = torch.cat([self.grad_count, torch.zeros(n)])
@@ -109,10 +127,10 @@ class TrainableGaussians:
         return u
 
     def _extend_rows(self, idx: torch.Tensor, overrides: dict[str, torch.Tensor] | None = None):
-        """Append copies of rows ``idx`` (with some parameters overridden)."""
-        fresh = {k: (overrides or {}).get(k, self.p[k].detach()[idx]) for k in _PARAMS}
-        self._replace({k: torch.cat([self.p[k].detach(), fresh[k]]) for k in _PARAMS}, None, len(idx))
-        for name in ("kf_birth", "n_views", "far"):
+        """Append copies of rows ``idx`` (with some raw parameters overridden)."""
+        fresh = {k: (overrides or {}).get(k, self.raw[k].detach()[idx]) for k in _PARAMS}
+        self._replace({k: torch.cat([self.raw[k].detach(), fresh[k]]) for k in _PARAMS}, None, len(idx))
+        for name in ("kf_birth", "n_obs", "far"):
             t = getattr(self, name)
             setattr(self, name, torch.cat([t, t[idx]]))
         self.grad_accum = torch.cat([self.grad_accum, torch.zeros(len(idx))])
@@ -124,8 +142,8 @@ class TrainableGaussians:
         if not bool(mask.any()):
             return 0
         keep = ~mask
-        self._replace({k: self.p[k].detach()[keep] for k in _PARAMS}, keep, 0)
-        for name in ("kf_birth", "n_views", "far", "grad_accum", "grad_count", "uid"):
+        self._replace({k: self.raw[k].detach()[keep] for k in _PARAMS}, keep, 0)
+        for name in ("kf_birth", "n_obs", "far", "grad_accum", "grad_count", "uid"):
             setattr(self, name, getattr(self, name)[keep])
         return int(mask.sum())
 
@@ -134,7 +152,7 @@ class TrainableGaussians:
         self.opt.step()
         self.opt.zero_grad(set_to_none=True)
         with torch.no_grad():
-            self.p["colors"].clamp_(0, 1)
+            self.raw["colors"].clamp_(0, 1)
 
     def accumulate_grad(self, projected, width: int, height: int):
         """3DGS densification statistic: the norm of the NDC-space gradient of each visible 2D mean."""
@@ -153,25 +171,25 @@ class TrainableGaussians:
 
         avg = torch.where(self.grad_count > 0, self.grad_accum / self.grad_count.clamp(min=1), torch.zeros_like(self.grad_accum))
         hot = avg >= grad_thresh
-        big = self.scales().detach().max(-1).values > 0.01 * extent
+        big = self.scales.detach().max(-1).values > 0.01 * extent
         clone_idx = torch.nonzero(hot & ~big & ~self.far).squeeze(-1)
         split_idx = torch.nonzero(hot & big).squeeze(-1)
         n0 = len(self)
         if len(clone_idx):
             self._extend_rows(clone_idx)
         if len(split_idx):
-            s = self.scales().detach()[split_idx]
-            R = quat_to_rotmat(self.p["quats"].detach()[split_idx])
+            s = self.scales.detach()[split_idx]
+            R = quat_to_rotmat(self.raw["rotations"].detach()[split_idx])
             new_means, new_log_s = [], []
             for _ in range(2):
                 off = (R @ (torch.randn_like(s) * s)[..., None])[..., 0]
-                new_means.append(self.p["means"].detach()[split_idx] + off)
+                new_means.append(self.raw["means"].detach()[split_idx] + off)
                 new_log_s.append((s / 1.6).log())
             idx2 = torch.cat([split_idx, split_idx])
-            self._extend_rows(idx2, {"means": torch.cat(new_means), "log_scales": torch.cat(new_log_s)})
+            self._extend_rows(idx2, {"means": torch.cat(new_means), "scales": torch.cat(new_log_s)})
         drop = torch.zeros(len(self), dtype=torch.bool)
         drop[split_idx] = True  # the parents of split Gaussians
-        drop |= self.opacities().detach() < min_opacity
+        drop |= self.opacities.detach() < min_opacity
         pruned = self.remove(drop)
         self.grad_accum.zero_()
         self.grad_count.zero_()
@@ -179,19 +197,19 @@ class TrainableGaussians:
 
     def reset_opacity(self, value: float = 0.01):
         with torch.no_grad():
-            self.p["logit_opacity"].clamp_(max=float(_logit(value)))
+            self.raw["opacities"].clamp_(max=float(_logit(value)))
 
     # ---------------------------------------------------------------- export
     def to_map(self) -> GaussianMap:
         from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
-        q = self.p["quats"].detach()
+        q = self.raw["rotations"].detach()
         q = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-        s = self.scales().detach()
+        s = self.scales.detach()
         # normal = the axis of the smallest scale (a flat Gaussian's surface normal)
         R = quat_to_rotmat(q)
         n = torch.gather(R, 2, s.argmin(-1)[:, None, None].expand(-1, 3, 1))[..., 0]
-        gm = GaussianMap.create(self.p["means"].detach().clone(), s.clone(), q, self.p["colors"].detach().clamp(0, 1),
-                                self.opacities().detach(), normals=n, kf_birth=self.kf_birth.clone())
-        gm.n_obs = self.n_views.clone()
+        gm = GaussianMap.create(self.raw["means"].detach().clone(), s.clone(), q, self.colors.detach(),
+                                self.opacities.detach(), normals=n, kf_birth=self.kf_birth.clone())
+        gm.n_obs = self.n_obs.clone()
         return gm

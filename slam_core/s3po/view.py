@@ -131,5 +131,5 @@ class MapView:
         self.model.densify_and_prune(cfg.densify_grad, self.extent, cfg.prune_min_opacity)
 
     def isotropy(self):
-        s = self.model.scales()
+        s = self.model.scales
         return self.ctx.cfg.w_iso * (s - s.mean(-1, keepdim=True)).abs().mean()
