@@ -132,8 +132,8 @@ def check() -> Path:
     return path
 
 
-def load(verbose: bool = False):
-    """Import the built extension (no build tool needed). ``verbose`` is kept for old callers."""
+def load():
+    """Import the built extension (no build tool needed)."""
     global _module
     with _lock:
         if _module is None:

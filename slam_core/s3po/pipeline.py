@@ -15,7 +15,7 @@ import torch
 
 from slam_core.errors import BlendslamError
 from slam_core.s3po.config import S3POConfig
-from slam_core.s3po.keyframes import Keyframe, KeyframeWindow  # noqa: F401 (Keyframe re-exported)
+from slam_core.s3po.keyframes import KeyframeWindow
 from slam_core.s3po.mapper import Mapper
 from slam_core.s3po.tracker import Tracker
 from slam_core.s3po.view import Context, MapView
