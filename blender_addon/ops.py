@@ -241,7 +241,8 @@ class BLENDSLAM_OT_query(_ColoursMap, bpy.types.Operator):
         s = context.scene.blendslam
         if not s.query.strip():
             raise ImportFailure("type a query")
-        return self.query_job(context, "scoring the map", [s.query, "--threshold", s.threshold])
+        # --text=...: a query that starts with '-' stays the text, not an option
+        return self.query_job(context, "scoring the map", [f"--text={s.query}", "--threshold", s.threshold])
 
     def finish(self, context, job):
         s = context.scene.blendslam

@@ -27,6 +27,7 @@ Bundle keys (F trajectory rows, K keyframes, N Gaussians, G ground-truth poses, 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -96,10 +97,12 @@ def _alignment(run: Path, seq, stamps: np.ndarray, T_est: np.ndarray) -> tuple[n
     if mp.is_file():
         try:
             al = json.loads(mp.read_text()).get("alignment")
-        except json.JSONDecodeError:
-            al = None
+            R, t, s = np.asarray(al["R"], float), np.asarray(al["t"], float), float(al["s"])
+            if R.shape != (3, 3) or t.shape != (3,) or not (np.isfinite(R).all() and np.isfinite(t).all() and s > 0):
+                raise ValueError
+        except (ValueError, TypeError, KeyError, AttributeError, UnicodeDecodeError):
+            al = None  # unreadable metrics.json: fit the alignment afresh
     if al:
-        R, t, s = np.asarray(al["R"], float), np.asarray(al["t"], float), float(al["s"])
         kind = f"{al.get('kind', 'sim3')} (metrics.json)"
     else:
         from slam_core.geometry.lie import umeyama
@@ -142,7 +145,7 @@ def _trajectory(run: Path, seq, messages: list) -> tuple:
     from slam_core.io.tum import read_tum
 
     traj_p = run / "trajectory.txt"
-    stamps, T = (read_tum(traj_p) if traj_p.is_file() else (np.zeros(0), np.zeros((0, 4, 4))))
+    stamps, T = (read_tum(traj_p, unique_stamps=True) if traj_p.is_file() else (np.zeros(0), np.zeros((0, 4, 4))))
     if not traj_p.is_file():
         messages.append(f"{run}: no trajectory.txt")
     if len(T) and not np.isfinite(T).all():
@@ -152,8 +155,10 @@ def _trajectory(run: Path, seq, messages: list) -> tuple:
         frame_ids = np.abs(st[None, :] - stamps[:, None]).argmin(1)
     else:
         frame_ids = np.arange(len(stamps))
+    from slam_core.io.run_files import read_keyframes
+
     kf_p = run / "keyframes.txt"
-    kfs = set(int(x) for x in kf_p.read_text().split()) if kf_p.is_file() else set()
+    kfs = set(read_keyframes(kf_p, len(stamps) if len(stamps) else None)) if kf_p.is_file() else set()
     kf_rows = np.array([r for r, f in enumerate(frame_ids) if f in kfs], dtype=np.int32)
     return stamps, T, frame_ids, kf_rows
 
@@ -177,16 +182,16 @@ def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: 
     """The arrays the add-on imports (see the module docstring). Raises BlendslamError with one line."""
     from slam_core.data import open_sequence
 
+    from slam_core.io.outdir import require_complete
+
     run = Path(run)
-    if not run.is_dir():
-        raise BlendslamError(f"{run}: run folder not found")
+    require_complete(run, "run")
     out = _map_arrays(run)
     cfg = {}
     if (run / "config.json").is_file():
-        try:
-            cfg = json.loads((run / "config.json").read_text())
-        except json.JSONDecodeError as e:
-            raise FormatError(f"{run / 'config.json'}: not valid JSON ({e.msg})") from None
+        from slam_core.io.run_files import read_run_config
+
+        cfg = read_run_config(run)
     messages = []
 
     seq_dir, explicit = _resolve_data(run, data, cfg)
@@ -209,7 +214,10 @@ def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: 
     if (run / "metrics.json").is_file():
         try:
             metrics = json.loads((run / "metrics.json").read_text())
-        except json.JSONDecodeError:
+            if not isinstance(metrics, dict):
+                raise ValueError
+        except (ValueError, UnicodeDecodeError):  # JSONDecodeError is a ValueError
+            metrics = {}
             messages.append(f"{run / 'metrics.json'}: unreadable, ignored")
     info["metrics"] = {k: float(metrics[k]) for k in METRIC_KEYS if isinstance(metrics.get(k), (int, float))}
     M = np.eye(4)
@@ -252,8 +260,11 @@ def write_bundle(bundle: dict, path) -> Path:
     """Write atomically (a temporary name renamed into place): the add-on never reads half a bundle."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **bundle)
-    tmp.replace(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **bundle)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path

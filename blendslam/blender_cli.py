@@ -89,10 +89,13 @@ def build_addon(out_dir) -> Path:
         src = Path(tmp) / manifest["id"]
         shutil.copytree(ADDON_DIR, src, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", BUILD_INFO))
         (src / BUILD_INFO).write_text(json.dumps({"python": sys.executable, "repo": str(ROOT)}, indent=2) + "\n")
-        rc, out = _blender_ext("build", "--source-dir", src, "--output-filepath", zip_path)
-        if rc != 0:
-            raise BlendslamError(f"building the extension failed: {out.splitlines()[-1] if out else rc}")
-    validate(zip_path)
+        from slam_core.io.atomic import atomic_path
+
+        with atomic_path(zip_path) as tmp_zip:  # built and validated aside: never half a zip at --out
+            rc, out = _blender_ext("build", "--source-dir", src, "--output-filepath", tmp_zip)
+            if rc != 0:
+                raise BlendslamError(f"building the extension failed: {out.splitlines()[-1] if out else rc}")
+            validate(tmp_zip)
     return zip_path
 
 

@@ -147,13 +147,19 @@ def build_blend(run, out_blend, data=None, preview=None, resolution: tuple[int, 
                     o.hide_render = False
         from slam_core.io.images import write_png
 
+        from slam_core.io.atomic import write_atomic
+
         preview.parent.mkdir(parents=True, exist_ok=True)
-        write_png(preview, np.concatenate(imgs, 1))
+        sheet = np.concatenate(imgs, 1)
+        write_atomic(preview, lambda p: write_png(p, sheet))
         res["preview"] = str(preview)
         scene.camera = keep_cam
         scene.render.resolution_x, scene.render.resolution_y = keep_res
     out_blend.parent.mkdir(parents=True, exist_ok=True)
-    bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
+    from slam_core.io.atomic import write_atomic
+
+    # under a temporary name, then renamed: never half a .blend at --out
+    write_atomic(out_blend, lambda p: bpy.ops.wm.save_as_mainfile(filepath=str(Path(p).resolve()), check_existing=False))
     res["blend"] = str(out_blend)
     res["gaussians"] = b.n
     return res

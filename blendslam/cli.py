@@ -6,10 +6,11 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
-from slam_core.errors import BlendslamError
+from slam_core.errors import BlendslamError, error_line
 from slam_core.monoem.config import BASELINES as MONOEM_BASELINES
 from slam_core.s3po.config import ABLATIONS
 from slam_core.s3po.config import BASELINES as S3PO_BASELINES
@@ -21,11 +22,50 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _SubParser(_Parser):
+    """A command's parser: an argument it does not know is its error ("blendslam query: error: ..."),
+    not the top-level parser's."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        ns, extras = super().parse_known_args(args, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}"
+                       + (" (a value that starts with '-' goes after '--', or as --text=VALUE)"
+                          if any(x.startswith("-") for x in extras) else ""))
+        return ns, extras
+
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {v}")
+        return v
+
+    return parse
+
+
+def _float_in(low: float, high: float, low_open: bool = False):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (low < v if low_open else low <= v) or not v <= high:  # NaN fails both
+            raise argparse.ArgumentTypeError(f"must be in {'(' if low_open else '['}{low:g}, {high:g}], got {text}")
+        return v
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     from synth.cli import add_generate_arguments
 
     p = _Parser(prog="blendslam", description="Synthetic ground truth and Gaussian-map monocular SLAM for Blender.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_SubParser)
     g = sub.add_parser("generate", help="render a labelled indoor or outdoor sequence")
     add_generate_arguments(g)
     d = sub.add_parser("demo", help="the demo: a short indoor sequence and its contact sheet")
@@ -36,14 +76,16 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("contact-sheet", help="a PNG of RGB / depth / labels of a sequence")
     c.add_argument("data", help="sequence folder")
     c.add_argument("--out", required=True, help="PNG path")
-    c.add_argument("--frames", type=int, default=4, help="how many frames (spread over the sequence)")
+    c.add_argument("--frames", type=_int_at_least(1), default=4, help="how many frames (spread over the sequence)")
     e = sub.add_parser("eval-traj", help="ATE / RPE of an estimated trajectory against ground truth (like evo_ape)")
     e.add_argument("gt", help="ground-truth trajectory (TUM or KITTI)")
     e.add_argument("est", help="estimated trajectory (TUM or KITTI)")
     e.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
     e.add_argument("--format", default="auto", choices=["auto", "tum", "kitti"])
-    e.add_argument("--max-dt", type=float, default=0.01, help="timestamp association tolerance (s)")
-    e.add_argument("--delta", type=int, default=1, help="RPE frame distance")
+    e.add_argument("--max-dt", type=_float_in(0.0, float("inf"), low_open=True), default=0.01,
+                   help="timestamp association tolerance (s, > 0)")
+    e.add_argument("--delta", type=_int_at_least(1), default=1,
+                   help="RPE frame distance (>= 1, fewer than the matched poses)")
     e.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     x = sub.add_parser("export-prior", help="run a geometry prior over a sequence, write the precomputed format")
     x.add_argument("--data", required=True, help="sequence folder")
@@ -51,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated:PROFILE | sensor | mapanything[:CKPT] | mast3r[:CKPT] | dust3r[:CKPT]")
     x.add_argument("--out", required=True, help="output folder")
     x.add_argument("--seed", type=int, default=0)
+    x.add_argument("--force", action="store_true", help="replace a finished prior folder whole")
     x.add_argument("--quiet", action="store_true")
     v = sub.add_parser("eval", help="evaluate a run folder against its sequence (writes metrics.json and plots)")
     v.add_argument("--run", required=True, help="run folder (docs/run-format.md)")
@@ -71,12 +114,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", type=int, default=0, help="only the first N frames")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    r.add_argument("--force", action="store_true", help="replace a finished (or interrupted) run folder whole")
+    r.add_argument("--resume", action="store_true",
+                   help="finish an interrupted run: finished variants are kept, the current one continues from its "
+                        "last checkpoint")
+    r.add_argument("--checkpoint-every", type=int, default=10, metavar="N",
+                   help="save the running system's state every N frames, for --resume (default 10; 0 = never)")
     r.add_argument("--json", action="store_true")
     r.add_argument("--quiet", action="store_true")
     q = sub.add_parser("query", help="score a run's Gaussians against a text query")
     q.add_argument("--run", required=True)
-    q.add_argument("text", nargs="?", default=None)
-    q.add_argument("--threshold", type=float, default=0.5)
+    q.add_argument("text", nargs="?", default=None,
+                   help="the text query (one that starts with '-' goes after '--', or use --text=TEXT)")
+    q.add_argument("--text", dest="text_opt", default=None, metavar="TEXT", help="the text query, as an option")
+    q.add_argument("--threshold", type=_float_in(-1.0, 1.0), default=0.5, help="cosine threshold in [-1, 1]")
     q.add_argument("--classes", default=None, help="comma-separated names: assign each Gaussian its best class")
     q.add_argument("--json", action="store_true")
     from blendslam.blender_cli import add_parsers as add_blender_parsers
@@ -89,7 +140,8 @@ def _parse_sets(items):
     out = {}
     for it in items:
         k, sep, v = it.partition("=")
-        if not sep:
+        k = k.strip()
+        if not sep or not k:
             raise BlendslamError(f"--set takes KEY=VALUE, got {it!r}")
         try:
             out[k] = json.loads(v)
@@ -108,8 +160,12 @@ def _run(a) -> int:
     feats = "none" if a.system == "s3po" and a.features == "auto" else a.features
     cfg = spec.config.from_overrides({**common, "features": feats, **sets})
     spec.variants(cfg, tuple(a.baseline or ()), tuple(a.ablate or ()))  # bad combinations fail before any work
+    if a.checkpoint_every < 0:
+        raise BlendslamError(f"--checkpoint-every must be >= 0, got {a.checkpoint_every}")
+    if a.force and a.resume:
+        raise BlendslamError("--force and --resume exclude each other")
     table = run_variants(a.system, a.data, a.out, cfg, baselines=a.baseline or (), ablations=a.ablate or (),
-                         progress=not a.quiet)
+                         progress=not a.quiet, force=a.force, resume=a.resume, checkpoint_every=a.checkpoint_every)
     keys = ["ate_rmse_m", "ate_pct_path", "scale_error", "scale_drift", "accuracy_m", "completion_m", "f1_5cm",
             "f1_20cm", "normal_consistency", "psnr", "ssim", "miou", "gaussians", "keyframes", "lost", "ms_per_frame"]
     keys = [k for k in keys if any(k in r for r in table.values())]
@@ -127,12 +183,32 @@ def _query(a) -> int:
 
     from slam_core.monoem.query import assign_classes, load_features, score, text_encoder_for
 
+    from slam_core.io.outdir import require_complete
+
+    if a.text is not None and a.text_opt is not None:
+        raise BlendslamError("give the text query once: as an argument or as --text, not both")
+    text = a.text if a.text_opt is None else a.text_opt
+    names = None
+    if a.classes is not None:
+        names = [n.strip() for n in a.classes.split(",") if n.strip()]
+        if not names:
+            raise BlendslamError(f"--classes {a.classes!r} names no class (comma-separated names, e.g. wall,floor)")
+        if len(set(names)) != len(names):
+            raise BlendslamError(f"--classes names {sorted({n for n in names if names.count(n) > 1})[0]!r} twice")
+        if text is not None:
+            raise BlendslamError("give a text query or --classes, not both")
+    elif text is None:
+        raise BlendslamError("give a text query or --classes")
+    elif not text.strip():
+        raise BlendslamError("the text query is empty")
+    require_complete(a.run, "run")
     gm, F = load_features(a.run)
+    if len(gm) == 0:
+        raise BlendslamError(f"{Path(a.run) / 'map.ply'}: the map has no Gaussians to query")
     enc = text_encoder_for(a.run)
     out = Path(a.run) / "query"
     out.mkdir(exist_ok=True)
-    if a.classes:
-        names = [n.strip() for n in a.classes.split(",") if n.strip()]
+    if names:
         best, sim = assign_classes(F, enc, names)
         counts = {n: int((best == i).sum()) for i, n in enumerate(names)}
         np.save(out / "classes.npy", best)
@@ -140,15 +216,13 @@ def _query(a) -> int:
         for n, c in counts.items():
             print(f"  {n:<20} {c:>7} Gaussians")
         result = {"classes": names, "counts": counts}
-    elif a.text:
-        s = score(F, enc.encode([a.text])[0])
+    else:
+        s = score(F, enc.encode([text])[0])
         hit = s >= a.threshold
         np.save(out / "scores.npy", s)
-        print(f"'{a.text}': {int(hit.sum())} of {len(s)} Gaussians at cosine >= {a.threshold} (max {s.max():.3f})")
-        result = {"query": a.text, "threshold": a.threshold, "matches": int(hit.sum()), "gaussians": len(s),
+        print(f"'{text}': {int(hit.sum())} of {len(s)} Gaussians at cosine >= {a.threshold} (max {s.max():.3f})")
+        result = {"query": text, "threshold": a.threshold, "matches": int(hit.sum()), "gaussians": len(s),
                   "max_score": float(s.max()), "centroid": gm.means.numpy()[hit].mean(0).tolist() if hit.any() else None}
-    else:
-        raise BlendslamError("give a text query or --classes")
     if a.json:
         print(json.dumps(result))
     return 0
@@ -160,7 +234,12 @@ def _eval_run(a) -> int:
     from slam_core.data import open_sequence
     from slam_core.metrics.evaluate import evaluate_run
 
-    res = evaluate_run(a.run, open_sequence(a.data), align=a.align)
+    from slam_core.io.outdir import locked, require_complete
+
+    require_complete(a.run, "run")
+    seq = open_sequence(a.data)
+    with locked(a.run, "run"):
+        res = evaluate_run(a.run, seq, align=a.align)
     rows = [("ATE rmse (m)", "ate_rmse_m"), ("RPE trans (m)", "rpe_trans_m"), ("RPE rot (deg)", "rpe_rot_deg"),
             ("scale error", "scale_error"), ("accuracy (m)", "accuracy_m"), ("completion (m)", "completion_m"),
             ("F1 @ 5 cm", "f1_5cm"), ("F1 @ 20 cm", "f1_20cm"), ("normal consistency", "normal_consistency"),
@@ -170,7 +249,7 @@ def _eval_run(a) -> int:
         if key in res:
             print(f"  {label:<20} {res[key]:.4f}")
     for p in res.get("plots", []):
-        print(f"  plot: {p}")
+        print(f"  plot: {Path(a.run) / p}")
     if a.json:
         print(json.dumps(res))
     return 0
@@ -181,8 +260,13 @@ def _export_prior(a) -> int:
     from slam_core.priors import make_prior
     from slam_core.priors.export import export_prior
 
+    from slam_core.io.outdir import OutputFolder
+
     seq = open_sequence(a.data)
-    frames = export_prior(seq, make_prior(a.prior, seed=a.seed), a.out, progress=not a.quiet)
+    prior = make_prior(a.prior, seed=a.seed)
+    with OutputFolder(a.out, "prior", force=a.force, info={"prior": a.prior}) as od:
+        frames = export_prior(seq, prior, a.out, progress=not a.quiet)
+        od.complete(frames=len(frames))
     print(f"wrote the {a.prior} prior of {len(frames)} frames to {a.out}")
     return 0
 
@@ -193,9 +277,10 @@ def _eval_traj(a) -> int:
     from slam_core.metrics.trajectory import evaluate_trajectory, read_trajectory
 
     tg, Tg = read_trajectory(a.gt, a.format)
-    te, Te = read_trajectory(a.est, a.format)
+    te, Te = read_trajectory(a.est, a.format, unique_stamps=True)  # two estimated poses for one time: refused
     kitti = a.format == "kitti" or (a.format == "auto" and len(tg) == len(te) and np.array_equal(tg, np.arange(len(tg))))
-    m = evaluate_trajectory(tg, Tg, te, Te, align=a.align, max_dt=a.max_dt, delta=a.delta, associate=not kitti)
+    m = evaluate_trajectory(tg, Tg, te, Te, align=a.align, max_dt=a.max_dt, delta=a.delta, associate=not kitti,
+                            names=(str(a.gt), str(a.est)))
     print(f"ATE ({a.align} aligned, {m.n_pairs} poses): rmse {m.ate_rmse_m:.6f} m  mean {m.ate_mean_m:.6f}  "
           f"median {m.ate_median_m:.6f}  max {m.ate_max_m:.6f}")
     print(f"RPE (delta {a.delta}): trans rmse {m.rpe_trans_m:.6f} m  rot rmse {m.rpe_rot_deg:.4f} deg")
@@ -208,6 +293,8 @@ def _eval_traj(a) -> int:
 def main(argv=None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
+    if not os.environ.get("BLENDSLAM_DEBUG"):  # a failed write's destructor (zipfile) prints no traceback
+        sys.unraisablehook = lambda unraisable: None
     try:
         if a.command == "generate":
             from synth.cli import run_generate
@@ -238,11 +325,12 @@ def main(argv=None) -> int:
             path = write_contact_sheet(open_sequence(a.data), a.out, n_frames=a.frames)
             print(f"contact sheet: {path}")
             return 0
-    except BlendslamError as e:
-        if os.environ.get("BLENDSLAM_DEBUG"):
-            raise
-        print(f"blendslam {a.command}: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as e:  # one line, never a traceback (BLENDSLAM_DEBUG=1 shows it)
+        if os.environ.get("BLENDSLAM_DEBUG"):
+            raise
+        code, line = error_line(e, getattr(a, "out", None))
+        print(f"blendslam {a.command}: error: {line}", file=sys.stderr)
+        return code
     return 2

@@ -19,17 +19,24 @@ def run_demo(out="demo_out", frames: int = 12, resolution: str = "320x240", seed
     seq_dir = out / "indoor"
     w, h = parse_resolution(resolution)
     cfg = GenerateConfig("indoor", frames=frames, seed=seed, width=w, height=h)
-    meta = seq_dir / "meta.json"
+    from slam_core.io.outdir import read_state
+
+    meta, state = seq_dir / "meta.json", (read_state(seq_dir) or {}).get("state")
+    done = {}
     if meta.is_file():
         import json
 
-        done = json.loads(meta.read_text())
-        if done.get("complete") and done.get("params") == cfg.resolved().to_dict():
-            print(f"sequence already generated: {seq_dir}")
-        else:
-            generate(cfg, seq_dir, resume=True)
+        try:
+            done = json.loads(meta.read_text())
+        except ValueError:
+            done = {}
+    same = done.get("params") == cfg.resolved().to_dict()
+    if same and done.get("complete") and state == "complete":
+        print(f"sequence already generated: {seq_dir}")
+    elif same and state == "writing":
+        generate(cfg, seq_dir, resume=True)   # an interrupted demo: finish it
     else:
-        generate(cfg, seq_dir)
+        generate(cfg, seq_dir, force=True)    # the demo's own folder: another size, or an older layout
     sheet = write_contact_sheet(open_sequence(seq_dir), out / "contact_sheet.png", n_frames=4)
     print(f"contact sheet: {sheet.resolve()}")
     run_dir = out / "run"
@@ -53,4 +60,4 @@ def _run_slam(seq_dir: Path, run_dir: Path, frames: int) -> dict:
     cfg = MonoEMConfig.from_overrides({} if frames >= 2 * 4 + 1 else {"buffer_size": 3, "input_stride": 1})
     if frames < cfg.buffer_size + 1:
         raise BlendslamError(f"the demo needs at least {cfg.buffer_size + 1} frames for MonoEM-GS, got {frames}")
-    return run_monoem(seq_dir, run_dir, cfg, progress=True)
+    return run_monoem(seq_dir, run_dir, cfg, progress=True, force=True)  # the demo's own run folder

@@ -41,9 +41,21 @@ class PinholeCamera:
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "intrinsics") -> "PinholeCamera":
+        if not isinstance(d, dict):
+            raise FormatError(f"{source}: expected an object with width, height, fx, fy, cx, cy")
         try:
+            for k in ("width", "height", "fx", "fy", "cx", "cy"):
+                v = d[k]
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise FormatError(f"{source}: {k} must be a number, got {v!r}")
+                if k in ("width", "height") and not (math.isfinite(v) and v == int(v)):
+                    raise FormatError(f"{source}: {k} must be a whole number of pixels, got {v!r}")
             return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
                        float(d["cx"]), float(d["cy"]))
+        except FormatError as e:
+            if str(e).startswith(source):
+                raise
+            raise FormatError(f"{source}: {e}") from None
         except KeyError as e:
             raise FormatError(f"{source}: missing key {e.args[0]!r}") from None
         except (TypeError, ValueError) as e:

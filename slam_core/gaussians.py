@@ -217,20 +217,35 @@ class GaussianMap:
             raise FormatError(f"{path}: not a 3DGS Gaussian PLY (missing {', '.join(missing[:4])}...)")
         col = lambda *ks: np.stack([v[k].astype(np.float64) for k in ks], 1)  # noqa: E731
         has_n = all(k in v.dtype.names for k in ("nx", "ny", "nz"))
+        for k in need + (["nx", "ny", "nz"] if has_n else []):
+            bad = ~np.isfinite(v[k].astype(np.float64))
+            if bad.any():
+                raise FormatError(f"{path}: {int(bad.sum())} of {len(v)} Gaussians have a non-finite {k}")
+        rot = col("rot_0", "rot_1", "rot_2", "rot_3")
+        if len(v) and float(np.linalg.norm(rot, axis=1).min()) < 1e-8:
+            raise FormatError(f"{path}: {int((np.linalg.norm(rot, axis=1) < 1e-8).sum())} Gaussians have a zero rotation quaternion")
+        with np.errstate(over="ignore"):
+            scales = np.exp(col("scale_0", "scale_1", "scale_2"))
+            opac = 1 / (1 + np.exp(-v["opacity"].astype(np.float64)))
+        if not np.all(np.isfinite(scales)) or (len(v) and float(scales.max()) > 1e6):
+            raise FormatError(f"{path}: Gaussian scales beyond 1e6 m (log-scales out of range)")
+        cid = None
+        if "class_id" in v.dtype.names:
+            cid = v["class_id"].astype(np.int64)
+            if len(cid) and int(cid.min()) < -1:
+                raise FormatError(f"{path}: class_id {int(cid.min())} (ids are >= 0, -1 = unknown)")
         feats = None
         side = path.with_suffix(".features.npy")
         if side.exists():
-            feats = np.load(side)
-            if feats.shape[0] != len(v):
-                raise FormatError(f"{side}: {feats.shape[0]} feature rows for {len(v)} Gaussians")
+            feats = load_features_file(side, len(v))
         m = GaussianMap.create(
             torch.tensor(col("x", "y", "z"), dtype=dtype),
-            scales=torch.tensor(np.exp(col("scale_0", "scale_1", "scale_2")), dtype=dtype),
-            rotations=torch.tensor(col("rot_0", "rot_1", "rot_2", "rot_3"), dtype=dtype),
+            scales=torch.tensor(scales, dtype=dtype),
+            rotations=torch.tensor(rot, dtype=dtype),
             colors=torch.tensor(0.5 + SH_C0 * col("f_dc_0", "f_dc_1", "f_dc_2"), dtype=dtype),
-            opacities=torch.tensor(1 / (1 + np.exp(-v["opacity"].astype(np.float64))), dtype=dtype),
+            opacities=torch.tensor(opac, dtype=dtype),
             normals=torch.tensor(col("nx", "ny", "nz"), dtype=dtype) if has_n else None,
-            class_ids=torch.tensor(v["class_id"].astype(np.int64)) if "class_id" in v.dtype.names else None,
+            class_ids=torch.tensor(cid) if cid is not None else None,
             features=torch.tensor(feats, dtype=dtype) if feats is not None else None,
         )
         return m
@@ -247,15 +262,57 @@ class GaussianMap:
             raise FormatError(f"{path}: map state file not found")
         try:
             z = np.load(path, allow_pickle=False)
-            fmt = str(z["__format__"]) if "__format__" in z.files else None
-        except Exception as e:  # zipfile / pickle errors of a corrupt file
-            raise FormatError(f"{path}: unreadable map state ({e})") from None
-        if fmt != STATE_FORMAT:
-            raise FormatError(f"{path}: not a blendslam map state file")
-        kw = {fl.name: torch.from_numpy(z[fl.name]).to(device) if fl.name in z.files else None for fl in fields(GaussianMap)}
-        missing = [k for k, t in kw.items() if t is None and k != "features"]
+            if not hasattr(z, "files"):
+                raise FormatError(f"{path}: not a blendslam map state file (a bare .npy array, not an .npz)")
+            with z:
+                fmt = str(z["__format__"]) if "__format__" in z.files else None
+                if fmt != STATE_FORMAT:
+                    raise FormatError(f"{path}: not a blendslam map state file")
+                arrays = {fl.name: z[fl.name] for fl in fields(GaussianMap) if fl.name in z.files}
+        except FormatError:
+            raise
+        except Exception as e:  # zipfile / zlib / pickle / truncation errors of a corrupt file
+            raise FormatError(f"{path}: unreadable map state ({type(e).__name__}: {' '.join(str(e).split())[:120]})") from None
+        missing = [fl.name for fl in fields(GaussianMap) if fl.name not in arrays and fl.name != "features"]
         if missing:
             raise FormatError(f"{path}: map state lacks {', '.join(missing)}")
-        m = GaussianMap(**kw)
-        m.validate()
+        for name, a in arrays.items():
+            if a.dtype.kind not in "fiub":
+                raise FormatError(f"{path}: {name} has {a.dtype} values, not numbers")
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                raise FormatError(f"{path}: {name} has non-finite values")
+        rot = arrays["rotations"]
+        if rot.ndim == 2 and rot.shape[1] == 4 and len(rot) and float(np.linalg.norm(rot, axis=1).min()) < 1e-8:
+            raise FormatError(f"{path}: zero rotation quaternions")
+        try:
+            m = GaussianMap(**{k: torch.from_numpy(np.ascontiguousarray(a)).to(device) for k, a in arrays.items()},
+                            **({} if "features" in arrays else {"features": None}))
+            m.validate()
+        except (ValueError, TypeError) as e:
+            raise FormatError(f"{path}: inconsistent map state ({e})") from None
         return m
+
+
+def load_features_file(path, n: int) -> np.ndarray:
+    """The per-Gaussian feature sidecar ``map.features.npy``: a plain float array [n, D] of finite
+    values. Pickled objects are never loaded; a truncated, corrupt or mismatched file is a FormatError."""
+    path = Path(path)
+    try:
+        f = np.load(path, allow_pickle=False)
+    except ValueError as e:
+        why = "pickled objects are not loaded" if "pickle" in str(e) else " ".join(str(e).split())[:120]
+        raise FormatError(f"{path}: unreadable features ({why})") from None
+    except (EOFError, OSError) as e:
+        raise FormatError(f"{path}: unreadable features (truncated or not a .npy file: {e})") from None
+    except Exception as e:  # zipfile.BadZipFile and friends
+        raise FormatError(f"{path}: unreadable features ({type(e).__name__})") from None
+    if not isinstance(f, np.ndarray):
+        f.close()
+        raise FormatError(f"{path}: expected one .npy array, found an .npz archive")
+    if f.ndim != 2 or f.dtype.kind not in "fiu":
+        raise FormatError(f"{path}: expected a number array [Gaussians, D], found {f.dtype} {f.shape}")
+    if f.shape[0] != n:
+        raise FormatError(f"{path}: {f.shape[0]} feature rows for {n} Gaussians")
+    if not np.all(np.isfinite(f)):
+        raise FormatError(f"{path}: non-finite feature values")
+    return f

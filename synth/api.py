@@ -61,34 +61,34 @@ def plan(cfg: GenerateConfig) -> tuple[SceneLayout, PinholeCamera, Trajectory]:
     return layout, make_camera(cfg), traj
 
 
-def _check_out(out: Path, params: dict, resume: bool) -> int:
-    """Decide where to start; returns the number of frames already done. Raises GenerateError."""
-    if out.exists() and not out.is_dir():
-        raise GenerateError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        meta = SequenceWriter(out, params["kind"]).read_meta()
-        if meta is None:
-            raise GenerateError(f"{out}: folder is not empty and holds no blendslam sequence; choose an empty --out")
-        if meta.get("format") != "blendslam-sequence":
-            raise GenerateError(f"{out}: meta.json is unreadable; remove the folder or choose another --out")
-        if meta.get("params") != params:
-            diff = sorted(k for k in set(params) | set(meta.get("params", {}))
-                          if params.get(k) != meta.get("params", {}).get(k))
-            raise GenerateError(f"{out}: holds another sequence (different {', '.join(diff)}); choose another --out")
-        if not resume:
-            if meta.get("complete"):
-                raise GenerateError(f"{out}: already holds this complete sequence")
-            raise GenerateError(f"{out}: holds an interrupted run of this sequence "
-                                f"({meta.get('frames_done', 0)}/{meta.get('frames_total')} frames); add --resume")
-        return int(meta.get("frames_done", 0))
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_probe"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        raise GenerateError(f"{out}: cannot write there ({e.strerror})") from None
-    return 0
+def _what_is_there(out: Path, params: dict, kind: str) -> str:
+    """" (another sequence: different seed, frames)" or " (this sequence, 3/8 frames)" for refusals."""
+    meta = SequenceWriter(out, kind).read_meta() or {}
+    old = meta.get("params") if isinstance(meta.get("params"), dict) else {}
+    if not old:
+        return ""
+    diff = sorted(k for k in set(params) | set(old) if params.get(k) != old.get(k))
+    if diff:
+        return f" (another sequence: different {', '.join(diff)})"
+    return f" (this sequence, {meta.get('frames_done', 0)}/{meta.get('frames_total')} frames)"
+
+
+def _resume_point(out: Path, params: dict, kind: str, od) -> int:
+    """Frames already done in ``out`` (0 for a fresh folder or one interrupted before its first frame).
+    Raises GenerateError for a folder that holds another sequence."""
+    if not od.resuming:
+        return 0
+    meta = SequenceWriter(out, kind).read_meta()
+    if meta is None:  # interrupted before meta.json: nothing of it is kept
+        return 0
+    if meta.get("format") != "blendslam-sequence":
+        raise GenerateError(f"{out}: meta.json is unreadable; add --force to start over")
+    if meta.get("params") != params:
+        diff = sorted(k for k in set(params) | set(meta.get("params", {}))
+                      if params.get(k) != meta.get("params", {}).get(k))
+        raise GenerateError(f"{out}: holds another sequence (different {', '.join(diff)}); choose another --out "
+                            f"or add --force to replace it")
+    return int(meta.get("frames_done", 0))
 
 
 class _StopAfterFrame:
@@ -132,19 +132,33 @@ def _remove_leftovers(out: Path) -> None:
 
 
 def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = True,
-             on_frame: Callable[[int], None] | None = None, threads: int = 0) -> GenerateResult:
+             on_frame: Callable[[int], None] | None = None, threads: int = 0, force: bool = False) -> GenerateResult:
     """Generate (or, with ``resume``, finish) the sequence ``cfg`` in folder ``out``.
 
     ``on_frame(i)`` is called after frame ``i`` is on disk (tests use it to interrupt a run).
     Ctrl-C leaves a resumable folder: every finished frame is complete on disk.
     """
+    from slam_core.io.outdir import OutputFolder
+
     cfg = cfg.resolved()
     out = Path(out)
     params = cfg.to_dict()
-    start = _check_out(out, params, resume)
-    layout, camera, traj = plan(cfg)
+    layout, camera, traj = plan(cfg)  # a bad configuration fails before the folder is touched
+    with OutputFolder(out, "sequence", force=force, resume=resume, info={"kind_of_scene": cfg.kind},
+                      explain=lambda p: _what_is_there(p, params, cfg.kind)) as od:
+        start = _resume_point(out, params, cfg.kind, od)
+        if od.resuming and (od.previous or {}).get("state") == "complete" and start == cfg.frames:
+            od.complete(frames=cfg.frames)
+            return GenerateResult(out, cfg.frames, True, 0.0, int(SequenceWriter(out, cfg.kind).read_meta()
+                                                                  .get("scene_points", 0)))
+        od.keep_on_failure = True  # from here on, whatever is on disk is resumable
+        res = _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_frame, threads)
+        od.complete(frames=cfg.frames)
+    return res
+
+
+def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_frame, threads) -> GenerateResult:
     writer = SequenceWriter(out, cfg.kind)
-    writer.prepare()
     _remove_leftovers(out)
 
     import bpy
@@ -161,12 +175,15 @@ def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = Tr
     }
     n_points = 0
     if start == 0 or not (out / "scene_points.ply").is_file():
+        writer.write_meta(params, 0, cfg.frames, False, extra)  # first: a folder resumable from its first byte
+        writer.prepare()
         writer.write_static(camera, layout)
         n_points = writer.write_scene_points(layout, cfg.surface_density, cfg.seed)
         extra["scene_points"] = n_points
         writer.write_meta(params, 0, cfg.frames, False, extra)
         start = 0
     else:
+        writer.prepare()
         meta = writer.read_meta()
         n_points = int(meta.get("scene_points", 0))
         extra["scene_points"] = n_points

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
-from slam_core.errors import BlendslamError
+from slam_core.errors import BlendslamError, error_line
 
 
 def add_generate_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +29,7 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
                    help="scene_points.ply samples per m^2 (default 2000 indoor, 5 outdoor)")
     p.add_argument("--threads", type=int, default=0, help="render threads (0 = all cores)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out")
+    p.add_argument("--force", action="store_true", help="replace what --out holds (a finished or interrupted sequence)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -42,9 +44,14 @@ def config_from_args(a):
 
 def run_generate(a) -> int:
     from synth.api import generate
+    from synth.config import GenerateError
 
     cfg = config_from_args(a).resolved()
-    res = generate(cfg, a.out, resume=a.resume, progress=not a.quiet, threads=a.threads)
+    if a.threads < 0:
+        raise GenerateError(f"--threads must be >= 0 (0 = all cores), got {a.threads}")
+    if a.force and a.resume:
+        raise BlendslamError("--force and --resume exclude each other")
+    res = generate(cfg, a.out, resume=a.resume, progress=not a.quiet, threads=a.threads, force=a.force)
     print(f"wrote {res.frames} frames to {res.out} ({res.fps_render:.2f} frames/s)")
     return 0
 
@@ -55,8 +62,11 @@ def main(argv=None, prog="blendslam generate") -> int:
     a = p.parse_args(argv)
     try:
         return run_generate(a)
-    except BlendslamError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as e:  # one line, never a traceback (BLENDSLAM_DEBUG=1 shows it)
+        if os.environ.get("BLENDSLAM_DEBUG"):
+            raise
+        code, line = error_line(e, a.out)
+        print(f"{prog}: error: {line}", file=sys.stderr)
+        return code

@@ -11,6 +11,7 @@ from synth.trajectory import INDOOR_TRAJECTORIES, OUTDOOR_TRAJECTORIES
 
 KINDS = ("indoor", "outdoor")
 PRESETS = ("standard", "fast")
+MIN_FRAMES = 2  # the trajectory's velocities (np.gradient) need two samples
 DEFAULTS = {
     "indoor": {"trajectory": "handheld", "fps": 15.0, "hfov_deg": 64.0, "surface_density": 2000.0},
     "outdoor": {"trajectory": "drive-turn", "fps": 10.0, "hfov_deg": 80.0, "surface_density": 5.0},
@@ -60,19 +61,20 @@ class GenerateConfig:
         allowed = INDOOR_TRAJECTORIES if c.kind == "indoor" else OUTDOOR_TRAJECTORIES
         if c.trajectory not in allowed:
             raise GenerateError(f"trajectory {c.trajectory!r} does not fit a {c.kind} scene (choose from {', '.join(allowed)})")
-        if not isinstance(c.frames, int) or c.frames <= 0:
-            raise GenerateError(f"--frames must be a positive integer, got {c.frames}")
+        if isinstance(c.frames, bool) or not isinstance(c.frames, int) or c.frames < MIN_FRAMES:
+            raise GenerateError(f"--frames must be a positive whole number, at least {MIN_FRAMES} (a trajectory "
+                                f"needs two poses), got {c.frames}")
         if c.preset not in PRESETS:
             raise GenerateError(f"unknown preset {c.preset!r} (choose from {', '.join(PRESETS)})")
-        if c.samples is not None and c.samples < 1:
+        if c.samples is not None and (isinstance(c.samples, bool) or not isinstance(c.samples, int) or c.samples < 1):
             raise GenerateError(f"--samples must be >= 1, got {c.samples}")
         if c.texture not in ("rich", "poor"):
             raise GenerateError(f"--texture must be rich or poor, got {c.texture!r}")
         if not (math.isfinite(c.fps) and 0 < c.fps <= 1000):
             raise GenerateError(f"--fps must be in (0, 1000], got {c.fps}")
-        if not (10.0 <= c.hfov_deg <= 150.0):
+        if not (math.isfinite(c.hfov_deg) and 10.0 <= c.hfov_deg <= 150.0):
             raise GenerateError(f"--hfov must be 10..150 degrees, got {c.hfov_deg}")
-        if not (0.0 <= c.surface_density <= 1e6):
+        if not (math.isfinite(c.surface_density) and 0.0 <= c.surface_density <= 1e6):
             raise GenerateError(f"--surface-density must be 0..1e6 points per m^2, got {c.surface_density}")
         if not (16 <= c.width <= 8192 and 16 <= c.height <= 8192):
             raise GenerateError(f"bad resolution {c.width}x{c.height}: width and height must be 16..8192")

@@ -177,6 +177,7 @@ def measure(py: str, cfg: dict, systems: list[str], work: Path) -> tuple[dict, d
         seq = sequence_for(py, cfg, system, work)
         run = work / f"run-{system}"
         sets = [a for k, v in cfg.get("set", {}).get(system, {}).items() for a in ("--set", f"{k}={json.dumps(v)}")]
+        shutil.rmtree(run, ignore_errors=True)  # the last measurement's run: this one replaces it whole
         try:
             out = blendslam(py, "run", system, "--data", seq, "--out", run, *sets, "--quiet", "--json")
             table = json.loads(out.strip().splitlines()[-1])

@@ -53,3 +53,50 @@ def drive_tiny(tmp_path_factory):
     cfg = GenerateConfig("outdoor", frames=6, seed=4, width=64, height=48, samples=4, denoise=False)
     generate(cfg, out, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_room(tmp_path_factory):
+    """The reliability tests' sequence: 6 indoor frames at 64x48, 2 spp, a sparse scene_points.ply
+    (made once; tests copy it before they corrupt anything)."""
+    from synth.api import generate
+    from synth.config import GenerateConfig
+
+    out = tmp_path_factory.mktemp("tiny_room") / "seq"
+    cfg = GenerateConfig("indoor", frames=6, seed=3, width=64, height=48, samples=2, denoise=False,
+                         surface_density=40.0)
+    generate(cfg, out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_room, tmp_path_factory):
+    """MonoEM-GS (label features) on ``tiny_room``, through the CLI (a few seconds)."""
+    from blendslam.cli import main
+
+    out = tmp_path_factory.mktemp("tiny_run") / "run"
+    assert main(["run", "monoem", "--data", str(tiny_room), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+# ------------------------------------------------------------------ the reliability suite's count
+_RELIABILITY = {"tried": 0, "passed": 0, "failed": []}
+
+
+def pytest_runtest_logreport(report):
+    """Count every test marked ``reliability`` (one case each: a bad input, a corruption, a kill)."""
+    if "reliability" not in report.keywords:
+        return
+    if report.when == "call" or (report.when == "setup" and report.outcome != "passed"):
+        _RELIABILITY["tried"] += 1
+        if report.passed:
+            _RELIABILITY["passed"] += 1
+        elif not report.skipped:
+            _RELIABILITY["failed"].append(report.nodeid)
+
+
+def pytest_terminal_summary(terminalreporter):
+    r = _RELIABILITY
+    if r["tried"]:
+        terminalreporter.write_line(f"reliability suite: {r['tried']} cases tried, {r['passed']} passed"
+                                    + (f", failed: {', '.join(r['failed'][:5])}" if r["failed"] else ""))

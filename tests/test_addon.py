@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from slam_core.io.outdir import mark
 from tests.conftest import ROOT, run_cli
 
 bpy = pytest.importorskip("bpy")
@@ -57,6 +58,7 @@ def make_synthetic_run(seq_dir: Path, out: Path, with_metrics: bool = True) -> d
     if with_metrics:
         (out / "metrics.json").write_text(json.dumps({"ate_rmse_m": 0.0, "alignment": {
             "kind": "sim3", "R": R.tolist(), "t": t.tolist(), "s": s}}))
+    mark(out, "run", "complete")  # hand-made: its writer declares it finished (slam_core.io.outdir)
     return {"X_gt": X_gt, "uv": uv, "z": z, "frame": 3, "n": len(X_gt), "T_gt": T_gt, "camera": cam}
 
 
@@ -243,6 +245,7 @@ def test_install_enable_disable_and_operators_with_bad_input(addon_zip, syntheti
     missing = tmp_path / "no_map"
     missing.mkdir()
     shutil.copy(run / "trajectory.txt", missing)
+    shutil.copy(run / ".blendslam-state.json", missing)  # marked finished, yet without its map
     corrupt = tmp_path / "corrupt"
     shutil.copytree(run, corrupt)
     data = (run / "map.ply").read_bytes()

@@ -8,6 +8,7 @@ import torch
 
 from slam_core.data import BlendslamSequence
 from slam_core.gaussians import GaussianMap
+from slam_core.io.outdir import mark
 from slam_core.io.tum import write_tum
 from slam_core.metrics.geometry import psnr, reconstruction_metrics, semantic_metrics, ssim
 from tests.conftest import run_cli
@@ -77,6 +78,7 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
                             opacities=torch.full((len(P),), 0.9), normals=torch.tensor(N @ S[:3, :3].T, dtype=torch.float32),
                             class_ids=torch.tensor(sp["class"].astype(np.int64)))
     gm.save_ply(run / "map.ply")
+    mark(run, "run", "complete")  # a hand-made run folder: its writer declares it finished
     r = run_cli("eval", "--run", run, "--data", indoor_seq, "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -86,7 +88,7 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
     for p in res["plots"]:
         from slam_core.io.images import read_png
 
-        assert read_png(p).shape[0] > 100
+        assert read_png(run / p).shape[0] > 100
     assert json.loads((run / "metrics.json").read_text())["ate_rmse_m"] == res["ate_rmse_m"]
     bad = run_cli("eval", "--run", tmp_path, "--data", indoor_seq)
-    assert bad.returncode == 2 and "trajectory.txt" in bad.stderr
+    assert bad.returncode == 2 and "not a finished run folder" in bad.stderr

@@ -141,8 +141,8 @@ def test_each_status_is_counted_lost_or_not(status, lost, tmp_path):
             p.write_text("state")
 
     class Cfg:
-        def save(self, p):
-            p.write_text("{}")
+        def to_dict(self):
+            return {}
 
     results = [FrameResult(0, np.eye(4), FrameStatus.INIT, True), r]
     summary = write_run(tmp_path, Seq(), results, Map(), Cfg(), {}, {}, 1.0)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +10,9 @@ from slam_core.camera import PinholeCamera
 from slam_core.data.sequence import Frame, Sequence
 from slam_core.errors import DatasetError, FormatError
 from slam_core.io.exr import read_exr
-from slam_core.io.images import read_png
+from slam_core.io.images import read_color, read_label_image
 from slam_core.io.ply import read_ply
-from slam_core.io.tum import read_tum
+from slam_core.io.tum import read_json_file, read_tum
 
 FORMAT_NAME = "blendslam-sequence"
 FORMAT_VERSION = 1
@@ -38,12 +37,60 @@ def frame_path(root, folder: str, i: int) -> Path:
 
 
 def _load_json(path: Path) -> dict:
+    """A JSON object from ``path``; missing, unreadable, not JSON or not an object: DatasetError."""
     if not path.is_file():
         raise DatasetError(f"{path}: missing")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}: not valid JSON ({e.msg}, line {e.lineno})") from None
+    return read_json_file(path, DatasetError)
+
+
+def _count(meta: dict, key: str, where: Path) -> int:
+    v = meta.get(key)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise DatasetError(f"{where}: {key!r} must be a whole number >= 0, got {v!r}")
+    return v
+
+
+def _id_table(d, key: str, where: Path) -> dict:
+    """``{"0": value, ...}`` -> {0: value}; keys must be integers 0..65535 (the labels are uint16)."""
+    table = d.get(key)
+    if not isinstance(table, dict) or not table:
+        raise DatasetError(f"{where}: {key!r} must be a non-empty object of id -> entry")
+    out = {}
+    for k, v in table.items():
+        try:
+            i = int(k)
+        except ValueError:
+            raise DatasetError(f"{where}: {key} id {k!r} is not an integer") from None
+        if not 0 <= i <= 65535:
+            raise DatasetError(f"{where}: {key} id {i} is outside 0..65535")
+        out[i] = v
+    return out
+
+
+def _lookup(ids) -> np.ndarray:
+    lut = np.zeros(max(ids) + 1, bool)
+    lut[list(ids)] = True
+    return lut
+
+
+def check_labels(arr: np.ndarray, lut: np.ndarray, path, what: str) -> None:
+    """Every id of ``arr`` must be in the table ``lut`` (bool per id); else a DatasetError naming one."""
+    top = int(arr.max()) if arr.size else 0
+    ok = top < len(lut) and bool(lut[arr].all())
+    if not ok:
+        vals = np.unique(arr)
+        bad = [int(v) for v in vals if v >= len(lut) or not lut[v]]
+        raise DatasetError(f"{path}: {what} id {bad[0]} is not in classes.json"
+                           + (f" ({len(bad)} unknown ids)" if len(bad) > 1 else ""))
+
+
+def check_depth(depth: np.ndarray, path) -> None:
+    """Metric depth: finite and >= 0 (0 = invalid); anything else is a DatasetError naming the file."""
+    fin = np.isfinite(depth)
+    if not fin.all():
+        raise DatasetError(f"{path}: {int((~fin).sum())} pixel(s) with NaN or inf depth (the invalid marker is 0)")
+    if depth.size and float(depth.min()) < 0:
+        raise DatasetError(f"{path}: {int((depth < 0).sum())} pixel(s) with negative depth (min {float(depth.min()):.4g} m)")
 
 
 class BlendslamSequence(Sequence):
@@ -51,41 +98,70 @@ class BlendslamSequence(Sequence):
 
     ``require_complete``: refuse a sequence whose generation was interrupted (its ``meta.json`` says
     ``complete: false``); with False, the frames finished so far are readable.
+
+    Every field is checked where it is read (docs/dataset-format.md, "What the readers check"); a
+    violation is a one-line DatasetError naming the file.
     """
 
     def __init__(self, root, require_complete: bool = True):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: sequence folder not found")
-        self.meta = _load_json(self.root / "meta.json")
+        meta_p = self.root / "meta.json"
+        self.meta = _load_json(meta_p)
         if self.meta.get("format") != FORMAT_NAME:
-            raise DatasetError(f"{self.root / 'meta.json'}: not a blendslam sequence (format={self.meta.get('format')!r})")
-        if int(self.meta.get("format_version", -1)) > FORMAT_VERSION:
-            raise DatasetError(f"{self.root}: format version {self.meta['format_version']} is newer than this reader")
-        done, total = int(self.meta.get("frames_done", 0)), int(self.meta.get("frames_total", 0))
-        if require_complete and not self.meta.get("complete", False):
+            raise DatasetError(f"{meta_p}: not a blendslam sequence (format={self.meta.get('format')!r})")
+        version = self.meta.get("format_version")
+        if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+            raise DatasetError(f"{meta_p}: format_version must be a whole number >= 1, got {version!r}")
+        if version > FORMAT_VERSION:
+            raise DatasetError(f"{self.root}: format version {version} is newer than this reader")
+        done, total = _count(self.meta, "frames_done", meta_p), _count(self.meta, "frames_total", meta_p)
+        complete = self.meta.get("complete", False)
+        if not isinstance(complete, bool):
+            raise DatasetError(f"{meta_p}: 'complete' must be true or false, got {complete!r}")
+        if done > total or (complete and done != total):
+            raise DatasetError(f"{meta_p}: frames_done {done} does not fit frames_total {total} (complete={complete})")
+        if not isinstance(self.meta.get("params", {}), dict):
+            raise DatasetError(f"{meta_p}: 'params' must be an object")
+        self.kind = self.meta.get("kind", "unknown")
+        if self.kind not in ("indoor", "outdoor", "unknown"):
+            raise DatasetError(f"{meta_p}: unknown kind {self.kind!r} (indoor, outdoor)")
+        if require_complete and not complete:
             raise DatasetError(
                 f"{self.root}: sequence incomplete ({done}/{total} frames); finish it with "
                 f"'blendslam generate ... --resume'"
             )
+        if done == 0:
+            raise DatasetError(f"{meta_p}: the sequence has no finished frames")
         self.name = self.root.name
         try:
             self.camera = PinholeCamera.from_dict(_load_json(self.root / "intrinsics.json"),
                                                   source=str(self.root / "intrinsics.json"))
         except FormatError as e:
             raise DatasetError(str(e)) from None
-        classes = _load_json(self.root / "classes.json")
-        self.class_names = {int(k): v for k, v in classes.get("classes", {}).items()}
-        self.instances = {int(k): v for k, v in classes.get("instances", {}).items()}
+        cls_p = self.root / "classes.json"
+        classes = _load_json(cls_p)
+        self.class_names = _id_table(classes, "classes", cls_p)
+        bad = next((k for k, v in self.class_names.items() if not isinstance(v, str) or not v), None)
+        if bad is not None:
+            raise DatasetError(f"{cls_p}: class {bad} needs a name, got {self.class_names[bad]!r}")
+        self.instances = _id_table(classes, "instances", cls_p)
+        for k, v in self.instances.items():
+            cid = v.get("class_id") if isinstance(v, dict) else None
+            if isinstance(cid, bool) or not isinstance(cid, int) or cid not in self.class_names:
+                raise DatasetError(f"{cls_p}: instance {k} has class_id {cid!r}, not a class of the table")
+        self._class_lut, self._instance_lut = _lookup(self.class_names), _lookup(self.instances)
         try:
-            stamps, poses = read_tum(self.root / "groundtruth.txt")
+            stamps, poses = read_tum(self.root / "groundtruth.txt", unique_stamps=True)
         except FormatError as e:
             raise DatasetError(str(e)) from None
         if len(stamps) < done:
             raise DatasetError(f"{self.root / 'groundtruth.txt'}: {len(stamps)} poses for {done} frames")
+        if done > 1 and not np.all(np.diff(stamps[:done]) > 0):
+            raise DatasetError(f"{self.root / 'groundtruth.txt'}: timestamps are not increasing")
         self._stamps, self._poses = stamps[:done], poses[:done]
         self._n = done
-        self.kind = self.meta.get("kind", "unknown")
 
     def __len__(self) -> int:
         return self._n
@@ -114,26 +190,56 @@ class BlendslamSequence(Sequence):
         if not -self._n <= i < self._n:
             raise IndexError(f"frame {i} out of range (sequence has {self._n})")
         i %= self._n
-        rgb = self._read("rgb", i, lambda p: read_png(p, np.uint8))
+        rgb = self._read("rgb", i, read_color)  # grey frames are repeated into 3 channels, alpha dropped
         depth = self._read("depth", i, lambda p: read_exr(p, "Z"))
         normal = self._read("normal", i, lambda p: read_exr(p, "N"))
-        inst = self._read("instance", i, lambda p: read_png(p, np.uint16))
-        cls = self._read("class", i, lambda p: read_png(p, np.uint16))
+        inst = self._read("instance", i, read_label_image)
+        cls = self._read("class", i, read_label_image)
         shape = (self.camera.height, self.camera.width)
-        for name, arr in (("rgb", rgb), ("depth", depth), ("normal", normal), ("instance", inst), ("class", cls)):
+        for name, arr, nd in (("rgb", rgb, 3), ("depth", depth, 2), ("normal", normal, 3), ("instance", inst, 2),
+                              ("class", cls, 2)):
             if arr.shape[:2] != shape:
                 raise DatasetError(f"{self.path(name, i)}: size {arr.shape[1]}x{arr.shape[0]} != intrinsics {shape[1]}x{shape[0]}")
-        if not np.all(np.isfinite(depth)):
-            raise DatasetError(f"{self.path('depth', i)}: non-finite depth values")
+            if arr.ndim != nd or (nd == 3 and arr.shape[2] != 3):
+                raise DatasetError(f"{self.path(name, i)}: expected {'3 channels' if nd == 3 else 'one channel'}, "
+                                   f"found shape {arr.shape}")
+        check_depth(depth, self.path("depth", i))
+        if not np.all(np.isfinite(normal)):
+            raise DatasetError(f"{self.path('normal', i)}: non-finite normals")
+        if float(np.einsum("...i,...i->...", normal, normal).max()) > 1.0 + 1e-2:
+            raise DatasetError(f"{self.path('normal', i)}: normals longer than 1")
+        check_labels(inst, self._instance_lut, self.path("instance", i), "instance")
+        check_labels(cls, self._class_lut, self.path("class", i), "class")
         return Frame(index=i, timestamp=float(self._stamps[i]), rgb=rgb, camera=self.camera, depth=depth,
                      T_world_cam=self._poses[i].copy(), normal=normal, instance=inst, class_id=cls)
 
     def scene_points(self) -> np.ndarray:
-        """The true surface samples: structured array with x y z nx ny nz red green blue instance class."""
+        """The true surface samples: structured array with x y z nx ny nz red green blue instance class
+        (positions and normals finite, classes in classes.json)."""
+        p = self.root / "scene_points.ply"
         try:
-            return read_ply(self.root / "scene_points.ply")
+            sp = read_ply(p)
         except FormatError as e:
             raise DatasetError(str(e)) from None
+        need = ("x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "instance", "class")
+        missing = [k for k in need if k not in (sp.dtype.names or ())]
+        if missing:
+            raise DatasetError(f"{p}: vertex lacks {', '.join(missing)}")
+        for k in ("x", "y", "z", "nx", "ny", "nz"):
+            if sp.dtype[k].kind == "f" and not np.all(np.isfinite(sp[k])):
+                raise DatasetError(f"{p}: non-finite {k} values")
+        cls = sp["class"]
+        if cls.dtype.kind not in "ui" or (cls.size and int(cls.min()) < 0):
+            raise DatasetError(f"{p}: class ids must be non-negative integers")
+        check_labels(cls.astype(np.int64), self._class_lut, p, "class")
+        return sp
+
+
+def looks_like_blendslam(root: Path) -> list[str]:
+    """The files only a generated sequence has, of those a folder holds (without meta.json it is
+    probably a damaged or half-copied one)."""
+    marks = ["classes.json", "scene_points.ply", "normal", "instance", "class", "depth_png"]
+    return [m for m in marks if (root / m).exists()]
 
 
 def open_sequence(root, require_complete: bool = True, resize=None, kind: str = "auto") -> Sequence:
@@ -146,6 +252,9 @@ def open_sequence(root, require_complete: bool = True, resize=None, kind: str = 
     if kind == "auto":
         if (root / "meta.json").is_file():
             kind = "blendslam"
+        elif len(marks := looks_like_blendslam(root)) >= 2:
+            raise DatasetError(f"{root / 'meta.json'}: missing; the folder has a blendslam sequence's "
+                               f"{', '.join(marks)} but no meta.json (an unfinished copy?)")
         elif (root / "rgb.txt").is_file():
             kind = "tum"
         elif any(root.glob("frame-*.color.png")) or any(root.glob("rgbd-frames/frame-*.color.png")):
@@ -154,6 +263,12 @@ def open_sequence(root, require_complete: bool = True, resize=None, kind: str = 
             kind = "kitti"
         else:
             kind = "folder"
+            from slam_core.data.readers import IMAGE_SUFFIXES
+
+            folder = root / "images" if (root / "images").is_dir() else root
+            if not any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.iterdir()):
+                raise DatasetError(f"{root}: not a sequence folder: expected meta.json (blendslam), rgb.txt (TUM RGB-D), "
+                                   f"frame-*.color.png (7-Scenes), calib.txt (KITTI) or images with intrinsics.json")
     if kind == "blendslam":
         if resize:
             raise DatasetError("resizing a generated sequence is not supported; generate it at the size you need")

@@ -23,7 +23,8 @@ import numpy as np
 from slam_core.camera import PinholeCamera
 from slam_core.data.sequence import Frame, Sequence
 from slam_core.errors import DatasetError, FormatError
-from slam_core.io.images import read_png
+from slam_core.io.images import read_color, read_png
+from slam_core.io.tum import read_text_file
 
 TUM_INTRINSICS = {  # published calibrations of the TUM RGB-D cameras (colour, ROS default for depth)
     "freiburg1": (517.3, 516.5, 318.6, 255.3),
@@ -37,13 +38,38 @@ def _read_image(path: Path, what: str):
     try:
         return read_png(path)
     except FormatError as e:
-        raise DatasetError(f"{path}: {what} frame missing or unreadable ({e})") from None
+        raise DatasetError(f"{path}: {what} frame missing or unreadable ({str(e).removeprefix(f'{path}: ')})") from None
 
 
 def _read_color(path: Path) -> np.ndarray:
-    """An image as 3-channel uint8 (grey images, e.g. KITTI image_0, are repeated)."""
-    img = _read_image(path, "rgb")
-    return np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img
+    """An image as 3-channel uint8 (grey images, e.g. KITTI image_0, are repeated; alpha is dropped;
+    16-bit colour is refused)."""
+    try:
+        return read_color(path)
+    except FormatError as e:
+        raise DatasetError(f"{path}: rgb frame missing or unreadable ({str(e).removeprefix(f'{path}: ')})") from None
+
+
+def _read_depth_png(path: Path) -> np.ndarray:
+    d = _read_image(path, "depth")
+    if d.dtype != np.uint16 or d.ndim != 2:
+        raise DatasetError(f"{path}: depth must be a one-channel 16-bit PNG")
+    return d
+
+
+def _text(path: Path) -> str:
+    try:
+        return read_text_file(path)
+    except FormatError as e:
+        raise DatasetError(str(e)) from None
+
+
+def _check_rotation(R: np.ndarray, where: str, tol: float = 1e-2) -> None:
+    """A pose's rotation block must be a rotation (orthonormal within ``tol``, determinant +1)."""
+    if not np.all(np.isfinite(R)):
+        raise DatasetError(f"{where}: non-finite pose")
+    if np.abs(R.T @ R - np.eye(3)).max() > tol or np.linalg.det(R) <= 0:
+        raise DatasetError(f"{where}: the pose's 3x3 block is not a rotation matrix")
 
 
 def _resize(frame: Frame, cam: PinholeCamera) -> Frame:
@@ -77,15 +103,17 @@ def _read_list(path: Path) -> list[tuple[float, list[str]]]:
     if not path.is_file():
         raise DatasetError(f"{path}: missing")
     rows = []
-    for k, line in enumerate(path.read_text().splitlines(), 1):
+    for k, line in enumerate(_text(path).splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         parts = line.replace(",", " ").split()
         try:
             rows.append((float(parts[0]), parts[1:]))
+            if not np.isfinite(rows[-1][0]) or not rows[-1][1]:
+                raise ValueError
         except (ValueError, IndexError):
-            raise DatasetError(f"{path}:{k}: bad line {line!r}") from None
+            raise DatasetError(f"{path}:{k}: bad line {line[:80]!r} (expected 'timestamp file')") from None
     return rows
 
 
@@ -94,12 +122,14 @@ def associate(a: np.ndarray, b: np.ndarray, max_dt: float) -> list[tuple[int, in
     a, b = np.asarray(a, float), np.asarray(b, float)
     if len(a) == 0 or len(b) == 0:
         return []
-    j = np.searchsorted(b, a)
+    order = np.argsort(b, kind="stable")  # b need not be sorted (real ground-truth files are not always)
+    bs = b[order]
+    j = np.searchsorted(bs, a)
     cand = []
     for i, jj in enumerate(j):
         for k in (jj - 1, jj, jj + 1):
-            if 0 <= k < len(b) and abs(a[i] - b[k]) < max_dt:
-                cand.append((abs(a[i] - b[k]), i, k))
+            if 0 <= k < len(bs) and abs(a[i] - bs[k]) < max_dt:
+                cand.append((abs(a[i] - bs[k]), i, int(order[k])))
     cand.sort()
     used_a, used_b, out = set(), set(), []
     for _, i, k in cand:
@@ -114,9 +144,11 @@ def _intrinsics_file(root: Path, width: int, height: int) -> PinholeCamera | Non
     j = root / "intrinsics.json"
     if j.is_file():
         try:
-            d = json.loads(j.read_text())
+            d = json.loads(_text(j))
         except json.JSONDecodeError as e:
             raise DatasetError(f"{j}: not valid JSON ({e.msg})") from None
+        if not isinstance(d, dict):
+            raise DatasetError(f"{j}: expected a JSON object with fx, fy, cx, cy")
         d.setdefault("width", width)
         d.setdefault("height", height)
         try:
@@ -128,11 +160,11 @@ def _intrinsics_file(root: Path, width: int, height: int) -> PinholeCamera | Non
         return cam
     t = root / "intrinsics.txt"
     if t.is_file():
-        vals = re.findall(r"[-+0-9.eE]+", t.read_text())
+        vals = re.findall(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf", _text(t), re.IGNORECASE)
         try:
             fx, fy, cx, cy = (float(v) for v in vals[:4])
         except ValueError:
-            raise DatasetError(f"{t}: expected 'fx fy cx cy'") from None
+            raise DatasetError(f"{t}: expected four numbers 'fx fy cx cy'") from None
         try:
             return PinholeCamera(width, height, fx, fy, cx, cy)
         except FormatError as e:
@@ -154,7 +186,7 @@ class TUMSequence(_Base):
             dt = np.array([t for t, _ in depth])
             for i, k in associate(self._rgb_t, dt, max_dt):
                 self._depth[i] = depth[k][1][0]
-        first = _read_image(self.root / self._rgb[0], "rgb")
+        first = _read_color(self.root / self._rgb[0])
         h, w = first.shape[:2]
         cam = camera or _intrinsics_file(self.root, w, h)
         if cam is None:
@@ -193,15 +225,16 @@ class TUMSequence(_Base):
 
     def __getitem__(self, i):
         i = self._index(i)
-        rgb = _read_image(self.root / self._rgb[i], "rgb")
+        rgb = _read_color(self.root / self._rgb[i])
         depth = None
-        if self._depth[i] is not None:
-            d = _read_image(self.root / self._depth[i], "depth")
-            if d.dtype != np.uint16:
-                raise DatasetError(f"{self.root / self._depth[i]}: depth must be 16-bit PNG")
-            depth = d.astype(np.float32) / 5000.0
         if rgb.shape[:2] != (self.native_camera.height, self.native_camera.width):
             raise DatasetError(f"{self.root / self._rgb[i]}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the sequence")
+        if self._depth[i] is not None:
+            d = _read_depth_png(self.root / self._depth[i])
+            if d.shape != rgb.shape[:2]:
+                raise DatasetError(f"{self.root / self._depth[i]}: size {d.shape[1]}x{d.shape[0]} differs from its "
+                                   f"rgb frame {rgb.shape[1]}x{rgb.shape[0]}")
+            depth = d.astype(np.float32) / 5000.0  # 0 = invalid
         return self._finish(Frame(i, float(self._rgb_t[i]), rgb, self.native_camera, depth, self._poses[i]))
 
 
@@ -221,15 +254,17 @@ class SevenScenesSequence(_Base):
                 p = folder / f"frame-{i:06d}.{kind}"
                 if not p.is_file():
                     raise DatasetError(f"{p}: missing (every colour frame needs its depth and pose)")
-        first = _read_image(folder / f"frame-{self._ids[0]:06d}.color.png", "rgb")
+        first = _read_color(folder / f"frame-{self._ids[0]:06d}.color.png")
         h, w = first.shape[:2]
         kfile = self.root / "camera-intrinsics.txt"
         if kfile.is_file():
             try:
-                K = np.loadtxt(kfile)
+                K = np.array([float(x) for x in _text(kfile).split()]).reshape(3, 3)
                 cam = PinholeCamera(w, h, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
-            except (ValueError, IndexError, FormatError) as e:
-                raise DatasetError(f"{kfile}: bad intrinsics ({e})") from None
+            except (ValueError, IndexError) as e:
+                raise DatasetError(f"{kfile}: bad intrinsics, expected a 3x3 matrix ({e})") from None
+            except FormatError as e:
+                raise DatasetError(f"{kfile}: {e}") from None
         else:
             cam = _intrinsics_file(self.root, w, h) or PinholeCamera(w, h, 585.0, 585.0, 320.0, 240.0)
         super().__init__(cam, resize)
@@ -248,9 +283,10 @@ class SevenScenesSequence(_Base):
     def _pose(self, i):
         p = self.folder / f"frame-{self._ids[i]:06d}.pose.txt"
         try:
-            T = np.loadtxt(p).reshape(4, 4)
+            T = np.array([float(x) for x in _text(p).split()]).reshape(4, 4)
         except ValueError:
             raise DatasetError(f"{p}: not a 4x4 matrix") from None
+        _check_rotation(T[:3, :3], str(p))
         if not np.all(np.isfinite(T)):
             raise DatasetError(f"{p}: non-finite pose")
         return T
@@ -261,24 +297,40 @@ class SevenScenesSequence(_Base):
     def __getitem__(self, i):
         i = self._index(i)
         fid = self._ids[i]
-        rgb = _read_image(self.folder / f"frame-{fid:06d}.color.png", "rgb")
-        d = _read_image(self.folder / f"frame-{fid:06d}.depth.png", "depth")
-        if d.dtype != np.uint16:
-            raise DatasetError(f"{self.folder / f'frame-{fid:06d}.depth.png'}: depth must be 16-bit PNG")
+        rgb = _read_color(self.folder / f"frame-{fid:06d}.color.png")
+        d = _read_depth_png(self.folder / f"frame-{fid:06d}.depth.png")
+        if rgb.shape[:2] != (self.native_camera.height, self.native_camera.width) or d.shape != rgb.shape[:2]:
+            raise DatasetError(f"{self.folder / f'frame-{fid:06d}'}: colour {rgb.shape[1]}x{rgb.shape[0]} / depth "
+                               f"{d.shape[1]}x{d.shape[0]} differ from the sequence's "
+                               f"{self.native_camera.width}x{self.native_camera.height}")
         depth = np.where((d == 0) | (d == 65535), 0, d).astype(np.float32) / 1000.0
         return self._finish(Frame(i, fid / self.FPS, rgb, self.native_camera, depth, self._pose(i)))
 
 
 def read_kitti_poses(path) -> np.ndarray:
+    """KITTI poses: 12 numbers per line (the top 3x4 of camera-to-world), every value finite and the
+    3x3 block a rotation (orthonormal within 1e-2, determinant +1)."""
     path = Path(path)
-    try:
-        v = np.loadtxt(path, ndmin=2)
-    except (OSError, ValueError) as e:
-        raise DatasetError(f"{path}: unreadable KITTI poses ({e})") from None
-    if v.shape[1] != 12:
-        raise DatasetError(f"{path}: KITTI poses need 12 numbers per line, found {v.shape[1]}")
-    T = np.tile(np.eye(4), (len(v), 1, 1))
-    T[:, :3, :4] = v.reshape(-1, 3, 4)
+    if not path.is_file():
+        raise DatasetError(f"{path}: KITTI poses file not found")
+    rows = []
+    for k, line in enumerate(_text(path).splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if len(parts) != 12:
+            raise DatasetError(f"{path}:{k}: KITTI poses need 12 numbers per line, found {len(parts)}")
+        try:
+            v = np.array([float(x) for x in parts])
+        except ValueError:
+            raise DatasetError(f"{path}:{k}: not a number in {line[:80]!r}") from None
+        if not np.all(np.isfinite(v)):
+            raise DatasetError(f"{path}:{k}: non-finite value")
+        _check_rotation(v.reshape(3, 4)[:, :3], f"{path}:{k}")
+        rows.append(v)
+    T = np.tile(np.eye(4), (len(rows), 1, 1))
+    if rows:
+        T[:, :3, :4] = np.array(rows).reshape(-1, 3, 4)
     return T
 
 
@@ -297,11 +349,14 @@ class KITTISequence(_Base):
         if not calib.is_file():
             raise DatasetError(f"{calib}: missing")
         key = "P2:" if img_dir.name == "image_2" else "P0:"
-        lines = {l.split()[0]: l.split()[1:] for l in calib.read_text().splitlines() if l.strip()}
+        lines = {l.split()[0]: l.split()[1:] for l in _text(calib).splitlines() if l.strip()}
         if key not in lines or len(lines[key]) != 12:
             raise DatasetError(f"{calib}: no 12-number {key} line")
-        P = np.array([float(x) for x in lines[key]]).reshape(3, 4)
-        first = _read_image(self._images[0], "rgb")
+        try:
+            P = np.array([float(x) for x in lines[key]]).reshape(3, 4)
+        except ValueError:
+            raise DatasetError(f"{calib}: the {key} line has a value that is not a number") from None
+        first = _read_color(self._images[0])
         h, w = first.shape[:2]
         try:
             cam = PinholeCamera(w, h, P[0, 0], P[1, 1], P[0, 2], P[1, 2])
@@ -309,7 +364,15 @@ class KITTISequence(_Base):
             raise DatasetError(f"{calib}: {e}") from None
         super().__init__(cam, resize)
         times = self.root / "times.txt"
-        self._t = np.loadtxt(times, ndmin=1) if times.is_file() else np.arange(len(self._images)) / 10.0
+        if times.is_file():
+            try:
+                self._t = np.array([float(x) for x in _text(times).split()])
+            except ValueError:
+                raise DatasetError(f"{times}: expected one number (seconds) per line") from None
+            if not np.all(np.isfinite(self._t)):
+                raise DatasetError(f"{times}: non-finite time")
+        else:
+            self._t = np.arange(len(self._images)) / 10.0
         if len(self._t) != len(self._images):
             raise DatasetError(f"{times}: {len(self._t)} times for {len(self._images)} images")
         pose_file = Path(poses) if poses else next((p for p in (self.root / "poses.txt",) if p.is_file()), None)
@@ -336,6 +399,8 @@ class KITTISequence(_Base):
     def __getitem__(self, i):
         i = self._index(i)
         img = _read_color(self._images[i])
+        if img.shape[:2] != (self.native_camera.height, self.native_camera.width):
+            raise DatasetError(f"{self._images[i]}: size {img.shape[1]}x{img.shape[0]} differs from the first image")
         T = None if self._poses is None else self._poses[i]
         return self._finish(Frame(i, float(self._t[i]), img, self.native_camera, None, T))
 
@@ -347,7 +412,7 @@ class ImageFolderSequence(_Base):
         self._images = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not self._images:
             raise DatasetError(f"{folder}: no images")
-        first = _read_image(self._images[0], "rgb")
+        first = _read_color(self._images[0])
         h, w = first.shape[:2]
         cam = _intrinsics_file(self.root, w, h)
         if cam is None:

@@ -29,6 +29,12 @@ def atomic_path(path):
             tmp.unlink()
 
 
+def write_atomic(path, writer) -> None:
+    """``writer(tmp)`` writes the file under a temporary name; it is renamed onto ``path`` when done."""
+    with atomic_path(path) as tmp:
+        writer(tmp)
+
+
 def write_text_atomic(path, text: str) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_core.errors import FormatError
+from slam_core.io.quiet import quiet_native_output
 
 
 def write_exr(path, channels: dict[str, np.ndarray]) -> None:
@@ -26,13 +27,14 @@ def read_exr_channels(path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise FormatError(f"{path}: EXR file not found")
     try:
-        f = OpenEXR.File(str(path), separate_channels=True)
-        out = {}
-        for part in f.parts:
-            for name, ch in part.channels.items():
-                out[name] = np.asarray(ch.pixels, dtype=np.float32)
+        with quiet_native_output():  # the OpenEXR library prints its own lines about corrupt files
+            f = OpenEXR.File(str(path), separate_channels=True)
+            out = {}
+            for part in f.parts:
+                for name, ch in part.channels.items():
+                    out[name] = np.asarray(ch.pixels, dtype=np.float32)
     except Exception as e:  # OpenEXR raises RuntimeError on corrupt / truncated files
-        raise FormatError(f"{path}: unreadable EXR ({e})") from None
+        raise FormatError(f"{path}: unreadable EXR ({_one_line(e)})") from None
     return out
 
 
@@ -44,10 +46,21 @@ def read_exr(path, name: str) -> np.ndarray:
     if not path.is_file():
         raise FormatError(f"{path}: EXR file not found")
     try:
-        f = OpenEXR.File(str(path))
-        chans = f.channels()
+        with quiet_native_output():  # the OpenEXR library prints its own lines about corrupt files
+            f = OpenEXR.File(str(path))
+            chans = f.channels()
+            if name not in chans:
+                raise FormatError(f"{path}: EXR has no channel {name!r} (has {sorted(chans)})")
+            px = np.asarray(chans[name].pixels, dtype=np.float32)
+    except FormatError:
+        raise
     except Exception as e:
-        raise FormatError(f"{path}: unreadable EXR ({e})") from None
-    if name not in chans:
-        raise FormatError(f"{path}: EXR has no channel {name!r} (has {sorted(chans)})")
-    return np.asarray(chans[name].pixels, dtype=np.float32)
+        raise FormatError(f"{path}: unreadable EXR ({_one_line(e)})") from None
+    if px.ndim not in (2, 3):
+        raise FormatError(f"{path}: EXR channel {name!r} has shape {px.shape}")
+    return px
+
+
+def _one_line(e: Exception) -> str:
+    text = " ".join(str(e).split())
+    return (text[:200] + "...") if len(text) > 200 else (text or type(e).__name__)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_core.errors import FormatError
+from slam_core.io.quiet import quiet_native_output
 
 
 def write_png(path, img: np.ndarray) -> None:
@@ -23,18 +24,41 @@ def write_png(path, img: np.ndarray) -> None:
 
 
 def read_png(path, dtype=None) -> np.ndarray:
-    """Read a PNG (or JPEG) as stored: RGB uint8 [H, W, 3] or gray uint8/uint16 [H, W]."""
+    """Read a PNG (or JPEG) as stored: RGB uint8 [H, W, 3] or gray uint8/uint16 [H, W]. An alpha
+    channel is dropped; a grey + alpha image becomes grey."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"{path}: image not found")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FormatError(f"{path}: unreadable image")
-    if img.ndim == 3:
+    with quiet_native_output():  # libpng / libjpeg print their own complaints about corrupt files
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise FormatError(f"{path}: unreadable image (corrupt, truncated or not an image)")
+    if img.ndim == 3 and img.shape[2] == 2:  # grey + alpha
+        img = img[..., 0]
+    elif img.ndim == 3:
+        if img.shape[2] < 3:
+            raise FormatError(f"{path}: image with {img.shape[2]} channels")
         img = img[..., :3][..., ::-1]
     img = np.ascontiguousarray(img)
     if dtype is not None and img.dtype != np.dtype(dtype):
         raise FormatError(f"{path}: expected {np.dtype(dtype)} pixels, found {img.dtype}")
+    return img
+
+
+def read_color(path) -> np.ndarray:
+    """A colour frame as uint8 RGB [H, W, 3]: a single-channel 8-bit image is repeated into R = G = B,
+    alpha is dropped; anything else (16-bit colour, a 2-D label image stored as 16-bit) is refused."""
+    img = read_png(path)
+    if img.dtype != np.uint8:
+        raise FormatError(f"{path}: colour frames must be 8-bit, found {img.dtype} pixels")
+    return np.ascontiguousarray(np.repeat(img[..., None], 3, 2)) if img.ndim == 2 else img
+
+
+def read_label_image(path) -> np.ndarray:
+    """A label image (instance or class ids): uint16 [H, W], one channel."""
+    img = read_png(path, np.uint16)
+    if img.ndim != 2:
+        raise FormatError(f"{path}: label images must have one channel, found {img.shape[2]}")
     return img

@@ -61,44 +61,62 @@ def read_ply(path) -> np.ndarray:
             words = line.decode("ascii", errors="replace").split()
             if not words or words[0] in ("comment", "obj_info"):
                 continue
-            if words[0] == "format":
-                fmt = words[1]
-            elif words[0] == "element":
-                current = {"name": words[1], "count": int(words[2]), "props": []}
-                elements.append(current)
-            elif words[0] == "property":
-                if current is None:
-                    raise FormatError(f"{path}: property before any element")
-                if words[1] == "list":
-                    current["props"].append(("list", words[2], words[3], words[4]))
+            try:
+                if words[0] == "format":
+                    fmt = words[1]
+                elif words[0] == "element":
+                    current = {"name": words[1], "count": int(words[2]), "props": []}
+                    if current["count"] < 0:
+                        raise ValueError
+                    elements.append(current)
+                elif words[0] == "property":
+                    if current is None:
+                        raise FormatError(f"{path}: property before any element")
+                    if words[1] == "list":
+                        current["props"].append(("list", words[2], words[3], words[4]))
+                    else:
+                        if words[1] not in _PLY_TO_NP:
+                            raise FormatError(f"{path}: unknown PLY type {words[1]!r}")
+                        if any(p[0] == words[2] for p in current["props"]):
+                            raise FormatError(f"{path}: property {words[2]!r} twice")
+                        current["props"].append((words[2], _PLY_TO_NP[words[1]]))
+                elif words[0] == "end_header":
+                    break
                 else:
-                    if words[1] not in _PLY_TO_NP:
-                        raise FormatError(f"{path}: unknown PLY type {words[1]!r}")
-                    current["props"].append((words[2], _PLY_TO_NP[words[1]]))
-            elif words[0] == "end_header":
-                break
+                    raise ValueError
+            except (IndexError, ValueError):
+                raise FormatError(f"{path}: bad PLY header line {' '.join(words)[:80]!r}") from None
         if not elements or elements[0]["name"] != "vertex":
             raise FormatError(f"{path}: first PLY element is not 'vertex'")
         vert = elements[0]
+        if not vert["props"]:
+            raise FormatError(f"{path}: the vertex element has no properties")
         if any(p[0] == "list" for p in vert["props"]):
             raise FormatError(f"{path}: list properties in the vertex element are not supported")
         n = vert["count"]
         if fmt in ("binary_little_endian", "binary_big_endian"):
             order = "<" if fmt == "binary_little_endian" else ">"
             dtype = np.dtype([(name, order + t) for name, t in vert["props"]])
+            left = path.stat().st_size - f.tell()
+            if left < n * dtype.itemsize:  # checked before reading: a corrupt count must not allocate terabytes
+                raise FormatError(f"{path}: truncated PLY ({left} of {n * dtype.itemsize} vertex bytes)")
             raw = f.read(n * dtype.itemsize)
-            if len(raw) < n * dtype.itemsize:
-                raise FormatError(f"{path}: truncated PLY ({len(raw)} of {n * dtype.itemsize} vertex bytes)")
             data = np.frombuffer(raw, dtype=dtype, count=n)
         elif fmt == "ascii":
             dtype = np.dtype([(name, t) for name, t in vert["props"]])
             rows = []
-            for _ in range(n):
+            for k in range(n):
                 line = f.readline()
                 if not line:
-                    raise FormatError(f"{path}: truncated ASCII PLY")
-                rows.append(tuple(line.split()[: len(vert["props"])]))
-            data = np.array(rows, dtype=dtype) if rows else np.zeros(0, dtype)
+                    raise FormatError(f"{path}: truncated ASCII PLY ({k} of {n} vertices)")
+                vals = line.split()[: len(vert["props"])]
+                if len(vals) < len(vert["props"]):
+                    raise FormatError(f"{path}: ASCII PLY vertex {k} has {len(vals)} of {len(vert['props'])} values")
+                rows.append(tuple(vals))
+            try:
+                data = np.array(rows, dtype=dtype) if rows else np.zeros(0, dtype)
+            except (ValueError, OverflowError):
+                raise FormatError(f"{path}: ASCII PLY vertex values that are not numbers of their type") from None
         else:
             raise FormatError(f"{path}: unsupported PLY format {fmt!r}")
     native = np.dtype([(name, t) for name, t in vert["props"]])

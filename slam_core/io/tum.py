@@ -29,13 +29,69 @@ def write_tum(path, timestamps: np.ndarray, T_world_cam: np.ndarray, header: str
     Path(path).write_text("\n".join(lines) + "\n")
 
 
-def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a TUM trajectory. Returns (timestamps [N], T_world_cam [N, 4, 4])."""
+#: A quaternion whose norm is within this of 1 is normalised; further off (zero included) it is refused.
+QUAT_NORM_TOL = 1e-2
+
+
+def read_text_file(path, what: str = "text file") -> str:
+    """The whole file as text; a missing, unreadable or binary file is a one-line FormatError."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise FormatError(f"{path}: cannot read {what} ({e.strerror or e})") from None
+    if b"\0" in raw:
+        raise FormatError(f"{path}: not a {what} (binary data)")
+    try:
+        return raw.decode("utf-8-sig")  # a byte-order mark (Windows editors) is not part of the text
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{path}: not a {what} (invalid UTF-8 at byte {e.start})") from None
+
+
+def read_json_file(path, error=FormatError, expect: type = dict):
+    """A JSON file's value (of type ``expect``); missing, unreadable, binary, not JSON, nested too deeply
+    or of another type: one line naming the file, as ``error`` (FormatError, or DatasetError for a
+    sequence's own files)."""
+    import json
+
+    path = Path(path)
+    try:
+        d = json.loads(read_text_file(path, "JSON file"))
+    except FormatError as e:
+        raise error(str(e)) from None
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not valid JSON ({e.msg}, line {e.lineno})") from None
+    except RecursionError:
+        raise error(f"{path}: JSON nested too deeply") from None
+    if not isinstance(d, expect):
+        raise error(f"{path}: expected a JSON {'object' if expect is dict else expect.__name__}, "
+                    f"found {type(d).__name__}")
+    return d
+
+
+def unit_quaternion(q_wxyz: np.ndarray, where: str) -> np.ndarray:
+    """``q`` normalised; a non-finite quaternion or one whose norm is not 1 within QUAT_NORM_TOL
+    (a zero quaternion, a scaled one) is a FormatError naming ``where`` (file:line)."""
+    q = np.asarray(q_wxyz, float)
+    n = float(np.linalg.norm(q))
+    if not np.all(np.isfinite(q)):
+        raise FormatError(f"{where}: non-finite quaternion")
+    if abs(n - 1.0) > QUAT_NORM_TOL:
+        raise FormatError(f"{where}: quaternion (qx qy qz qw) has norm {n:.6g}, not 1")
+    return q / n
+
+
+def read_tum(path, unique_stamps: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory. Returns (timestamps [N], T_world_cam [N, 4, 4]).
+
+    Every value must be finite and every quaternion unit (within QUAT_NORM_TOL; it is normalised).
+    ``unique_stamps``: refuse a timestamp that repeats (two poses for one time). Real motion-capture
+    ground truth has a few millisecond-rounded repeats, so the default keeps them."""
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"{path}: trajectory file not found")
-    stamps, poses = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    stamps, poses, seen = [], [], {}
+    for lineno, line in enumerate(read_text_file(path, "TUM trajectory").splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -45,11 +101,16 @@ def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
         try:
             v = np.array([float(p) for p in parts])
         except ValueError:
-            raise FormatError(f"{path}:{lineno}: not a number in {line!r}") from None
+            raise FormatError(f"{path}:{lineno}: not a number in {line[:80]!r}") from None
         if not np.all(np.isfinite(v)):
             raise FormatError(f"{path}:{lineno}: non-finite value")
+        if unique_stamps:
+            if v[0] in seen:
+                raise FormatError(f"{path}:{lineno}: timestamp {parts[0]} repeats line {seen[v[0]]}")
+            seen[v[0]] = lineno
+        q = unit_quaternion(np.array([v[7], v[4], v[5], v[6]]), f"{path}:{lineno}")
         T = np.eye(4)
-        T[:3, :3] = matrix_from_quat_wxyz(np.array([v[7], v[4], v[5], v[6]]))
+        T[:3, :3] = matrix_from_quat_wxyz(q)
         T[:3, 3] = v[1:4]
         stamps.append(v[0])
         poses.append(T)

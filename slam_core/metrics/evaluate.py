@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from slam_core.geometry.poses import inverse_general, transform_points
+from slam_core.io.run_files import read_keyframes
+from slam_core.io.atomic import write_atomic, write_text_atomic
 from slam_core.metrics.geometry import psnr, reconstruction_metrics, semantic_metrics, ssim
 from slam_core.metrics.trajectory import EvaluationError, evaluate_trajectory, read_trajectory
 
@@ -68,7 +70,7 @@ def plot_trajectory(m, out_dir: Path) -> list[Path]:
     ax.legend(loc="best")
     p1 = out_dir / "trajectory_top.png"
     fig.tight_layout()
-    fig.savefig(p1, dpi=110)
+    write_atomic(p1, lambda p: fig.savefig(p, dpi=110))
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 3))
     ax.plot(m.timestamps - m.timestamps[0], err * 100, "b-", lw=1)
@@ -78,22 +80,51 @@ def plot_trajectory(m, out_dir: Path) -> list[Path]:
     ax.legend(loc="best")
     p2 = out_dir / "error_over_time.png"
     fig.tight_layout()
-    fig.savefig(p2, dpi=110)
+    write_atomic(p2, lambda p: fig.savefig(p, dpi=110))
     plt.close(fig)
     return [p1, p2]
 
 
-def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 30, plots: bool = True) -> dict:
+def check_run_sequence(run: Path, seq) -> None:
+    """Refuse to evaluate a run against another sequence than the one it was made on (config.json's
+    ``sequence``: frame count, first / last timestamp and, for generated ones, the generation params)."""
+    from slam_core.slam.driver import sequence_fingerprint
+
+    if not (run / "config.json").is_file():  # a hand-made run folder: nothing recorded to check
+        return
+    try:
+        made_on = json.loads((run / "config.json").read_text()).get("sequence")
+    except (OSError, ValueError, AttributeError):
+        raise EvaluationError(f"{run / 'config.json'}: unreadable run configuration") from None
+    if made_on is None:
+        return
+    now = sequence_fingerprint(seq)
+    diff = [k for k in ("frames", "t_first", "t_last", "params") if made_on.get(k) != now.get(k)]
+    if diff:
+        raise EvaluationError(f"{run}: was made on another sequence than {getattr(seq, 'root', seq)} "
+                              f"(different {', '.join(diff)})")
+
+
+def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 30, plots: bool = True,
+                 check_complete: bool = True) -> dict:
+    """Evaluate a finished run folder against its sequence; writes metrics.json (and plots/).
+    ``check_complete=False`` only for the writer itself, before it marks the folder complete."""
     run = Path(run)
+    if check_complete:
+        from slam_core.io.outdir import require_complete
+
+        require_complete(run, "run")
+        check_run_sequence(run, seq)
     traj_p = run / "trajectory.txt"
     if not traj_p.is_file():
         raise EvaluationError(f"{run}: no trajectory.txt (not a run folder)")
     if not seq.has_groundtruth:
         raise EvaluationError(f"{getattr(seq, 'root', seq)}: the sequence has no ground truth to evaluate against")
-    t_est, T_est = read_trajectory(traj_p)
+    t_est, T_est = read_trajectory(traj_p, unique_stamps=True)
     t_gt, T_gt = seq.timestamps(), seq.groundtruth_poses()
     max_dt = 0.5 * float(np.median(np.diff(t_gt))) if len(t_gt) > 1 else 0.01  # half a frame
-    m = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align=align, max_dt=max_dt)
+    m = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align=align, max_dt=max_dt,
+                            names=(f"{getattr(seq, 'root', 'the sequence')} (ground truth)", str(traj_p)))
     res = m.summary()
     # the same alignment (estimate -> ground-truth world) moves the map
     from slam_core.geometry.lie import umeyama
@@ -110,7 +141,7 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
     res["alignment"] = {"kind": align, "R": np.asarray(R).tolist(), "t": np.asarray(t).tolist(), "s": float(s)}
     frame_of_est = dict(zip(ie.tolist(), ig.tolist()))
     kf_p = run / "keyframes.txt"
-    keyframes = set(int(x) for x in kf_p.read_text().split()) if kf_p.is_file() else set()
+    keyframes = set(read_keyframes(kf_p, len(t_est))) if kf_p.is_file() else set()
     map_p = run / "map.ply"
     if map_p.is_file():
         from slam_core.gaussians import GaussianMap
@@ -160,6 +191,6 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
                 ss.append(ssim(img, ref))
             res["psnr"], res["ssim"], res["render_frames"] = float(np.mean(ps)), float(np.mean(ss)), len(held)
     if plots:
-        res["plots"] = [str(p) for p in plot_trajectory(m, run / "plots")]
-    (run / "metrics.json").write_text(json.dumps(res, indent=2) + "\n")
+        res["plots"] = [str(p.relative_to(run)) for p in plot_trajectory(m, run / "plots")]  # relocatable
+    write_text_atomic(run / "metrics.json", json.dumps(res, indent=2) + "\n")
     return res

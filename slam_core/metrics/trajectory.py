@@ -69,15 +69,39 @@ class TrajectoryMetrics:
         return d
 
 
+#: Positions whose RMS distance from their centroid is below this (relative to their magnitude, at
+#: least 1 m) do not fix an alignment: a standing camera, or a file of copies of one pose.
+SPREAD_TOL = 1e-9
+
+
+def position_spread(p: np.ndarray) -> float:
+    """RMS distance of the positions [M, 3] from their centroid."""
+    return float(np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1)))) if len(p) else 0.0
+
+
+def _check_spread(p: np.ndarray, what: str, align: str) -> None:
+    if position_spread(p) <= SPREAD_TOL * max(1.0, float(np.abs(p).max())):
+        raise EvaluationError(f"{what}: the trajectory does not move (all {len(p)} matched positions are equal): "
+                              f"no {align.upper()} alignment can be fitted")
+
+
 def _rel(T: np.ndarray, delta: int) -> np.ndarray:
     return np.einsum("nij,njk->nik", inverse_general(T[:-delta]), T[delta:])
 
 
 def evaluate_trajectory(t_gt, T_gt, t_est, T_est, align: str = "sim3", max_dt: float = 0.01, delta: int = 1,
-                        associate: bool = True) -> TrajectoryMetrics:
-    """Compare an estimated trajectory with ground truth (both T_world_cam [N, 4, 4])."""
+                        associate: bool = True, names: tuple[str, str] = ("ground truth", "estimate")
+                        ) -> TrajectoryMetrics:
+    """Compare an estimated trajectory with ground truth (both T_world_cam [N, 4, 4]). Refused with an
+    EvaluationError: delta < 1 or >= the matched poses, max_dt <= 0, fewer than 3 matched poses, and
+    (with se3 / sim3 alignment) a trajectory whose matched positions do not spread; ``names`` (the
+    files) name the trajectories in those messages."""
     if align not in ("se3", "sim3", "none"):
         raise EvaluationError(f"unknown alignment {align!r} (se3, sim3, none)")
+    if isinstance(delta, bool) or not isinstance(delta, (int, np.integer)) or delta < 1:
+        raise EvaluationError(f"RPE delta must be a whole number of frames >= 1, got {delta!r}")
+    if associate and not (max_dt > 0):  # also refuses NaN
+        raise EvaluationError(f"max_dt must be > 0 seconds, got {max_dt!r}")
     T_gt, T_est = np.asarray(T_gt, float), np.asarray(T_est, float)
     if associate:
         ig, ie = match_timestamps(t_gt, t_est, max_dt)
@@ -89,8 +113,13 @@ def evaluate_trajectory(t_gt, T_gt, t_est, T_est, align: str = "sim3", max_dt: f
     ig, ie = ig[ok], ie[ok]
     if len(ig) < 3:
         raise EvaluationError(f"only {len(ig)} matching poses (need 3); check the timestamps and --max-dt")
+    if delta >= len(ig):
+        raise EvaluationError(f"RPE delta {delta} needs more than {delta} matched poses, there are {len(ig)}")
     G, E = T_gt[ig], T_est[ie]
     pg, pe = G[:, :3, 3], E[:, :3, 3]
+    if align != "none":
+        _check_spread(pg, names[0], align)
+        _check_spread(pe, names[1], align)
     if align == "none":
         R, t, s = np.eye(3), np.zeros(3), 1.0
     else:
@@ -131,26 +160,31 @@ def scale_drift(p_gt: np.ndarray, p_est: np.ndarray, window: int = 50) -> float:
     return float(abs(s1 / s0 - 1.0)) if s0 > 0 else float("nan")
 
 
-def read_trajectory(path, fmt: str = "auto") -> tuple[np.ndarray, np.ndarray]:
-    """(timestamps, T_world_cam) from a TUM file or a KITTI poses file (timestamps = index)."""
+def read_trajectory(path, fmt: str = "auto", unique_stamps: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(timestamps, T_world_cam) from a TUM file or a KITTI poses file (timestamps = index). Values
+    are checked as they are read (finite, unit quaternions / rotation matrices); ``unique_stamps``
+    refuses a TUM timestamp that repeats (an estimate with two poses for one time)."""
     from pathlib import Path
 
     from slam_core.data.readers import read_kitti_poses
     from slam_core.errors import DatasetError, FormatError
     from slam_core.io.tum import read_tum
 
+    from slam_core.io.tum import read_text_file
+
     path = Path(path)
     if not path.is_file():
         raise EvaluationError(f"{path}: trajectory file not found")
-    if fmt == "auto":
-        first = next((l for l in path.read_text().splitlines() if l.strip() and not l.startswith("#")), "")
-        fmt = "kitti" if len(first.split()) == 12 else "tum"
     try:
+        if fmt == "auto":
+            text = read_text_file(path, "trajectory file")
+            first = next((l for l in text.splitlines() if l.strip() and not l.lstrip().startswith("#")), "")
+            fmt = "kitti" if len(first.split()) == 12 else "tum"
         if fmt == "kitti":
             T = read_kitti_poses(path)
             return np.arange(len(T), dtype=float), T
         if fmt == "tum":
-            return read_tum(path)
+            return read_tum(path, unique_stamps=unique_stamps)
     except (FormatError, DatasetError) as e:
         raise EvaluationError(str(e)) from None
     raise EvaluationError(f"unknown trajectory format {fmt!r} (tum, kitti)")

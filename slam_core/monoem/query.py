@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from slam_core.errors import BlendslamError
+from slam_core.errors import BlendslamError, FormatError
 from slam_core.gaussians import GaussianMap
+from slam_core.io.run_files import read_run_config
 
 
 def text_encoder_for(run: Path):
     cfg_p = Path(run) / "config.json"
-    feats = json.loads(cfg_p.read_text()).get("resolved_features") if cfg_p.is_file() else None
+    feats = read_run_config(run).get("resolved_features")
+    if feats is not None and not isinstance(feats, str):
+        raise FormatError(f"{cfg_p}: resolved_features must be a string, got {feats!r}")
     if feats == "labels":
         from slam_core.features import MiniLMTextEncoder
 

@@ -70,7 +70,8 @@ SPEC = SystemSpec(
 
 
 def run_monoem(data, out, cfg: MonoEMConfig, baseline: str | None = None, progress: bool = True,
-               evaluate: bool = True) -> dict:
-    """MonoEM-GS (or one baseline) over a sequence into the run folder ``out``."""
+               evaluate: bool = True, **folder) -> dict:
+    """MonoEM-GS (or one baseline) over a sequence into the run folder ``out``; ``folder``: ``force`` /
+    ``resume`` / ``checkpoint_every`` (slam_core.io.outdir)."""
     variant = next(v for v in _variants(cfg, (baseline,) if baseline else (), ()) if v.tag == (baseline or ""))
-    return run_system("monoem", data, out, cfg, variant, progress=progress, evaluate=evaluate)
+    return run_system("monoem", data, out, cfg, variant, progress=progress, evaluate=evaluate, **folder)

@@ -146,6 +146,9 @@ class _Dust3rFamily(GeometryPrior):
     def describe(self):
         return {"prior": self.name, "checkpoint": str(self.ckpt)}
 
+    def __reduce__(self):  # a checkpoint-loaded network pickles as where it came from (run checkpoints)
+        return (type(self), (self.ckpt, self.device))
+
     def _view(self, rgb, geo: NetGeometry, idx: int) -> dict:
         import torch
 
@@ -186,6 +189,9 @@ class MASt3RPrior(_Dust3rFamily):
         self.fast_nn = _import("mast3r.fast_nn", self.name).fast_reciprocal_NNs
         self.subsample = subsample
 
+    def __reduce__(self):
+        return (type(self), (self.ckpt, self.device, self.subsample))
+
     def _matches(self, fa, fb, a, b) -> Matches:
         out, ga, gb = self._pair(fa, fb, a, b)
         d1, d2 = out["pred1"]["desc"][0], out["pred2"]["desc"][0]
@@ -212,6 +218,9 @@ class MapAnythingPrior(GeometryPrior):
 
     def describe(self):
         return {"prior": self.name, "checkpoint": str(self.ckpt)}
+
+    def __reduce__(self):  # a checkpoint-loaded network pickles as where it came from (run checkpoints)
+        return (type(self), (self.ckpt, self.device))
 
     def predict(self, frames, pairs=()) -> PriorBatch:
         import torch

@@ -36,9 +36,10 @@ SPEC = SystemSpec(
     summary=lambda slam: {"tracking_failures": sum(e["event"] == "pnp-failed" for e in slam.events)})
 
 
-def run_s3po(data, out, cfg: S3POConfig, progress: bool = True, evaluate: bool = True) -> dict:
-    """S3PO-GS as ``cfg`` configures it (ablations and the baseline included) into ``out``."""
-    return run_system("s3po", data, out, cfg, progress=progress, evaluate=evaluate)
+def run_s3po(data, out, cfg: S3POConfig, progress: bool = True, evaluate: bool = True, **folder) -> dict:
+    """S3PO-GS as ``cfg`` configures it (ablations and the baseline included) into ``out``; ``folder``:
+    ``force`` / ``resume`` / ``checkpoint_every`` (slam_core.io.outdir)."""
+    return run_system("s3po", data, out, cfg, progress=progress, evaluate=evaluate, **folder)
 
 
 def run_variants(data, out, cfg: S3POConfig, ablations=(), baseline=False, progress=True) -> dict:

@@ -94,5 +94,10 @@ class SLAMConfig:
         names = {f.name for f in fields(cls)}
         bad = sorted(set(overrides or {}) - names)
         if bad:
-            raise ConfigError(f"unknown {cls.__name__} option(s): {', '.join(bad)}")
+            import difflib
+
+            near = difflib.get_close_matches(bad[0], sorted(names), n=1)
+            hint = f"did you mean {near[0]}? " if near else ""
+            raise ConfigError(f"unknown {cls.__name__} option(s): {', '.join(bad)} ({hint}valid: "
+                              f"{', '.join(f.name for f in fields(cls))})")
         return cls(**(overrides or {}))

@@ -72,39 +72,132 @@ def get_system(key: str) -> SystemSpec:
     return getattr(importlib.import_module(mod), attr)
 
 
+#: a variant's in-progress state (the system object and the RNG states), for --resume
+CHECKPOINT_NAME = ".checkpoint.pt"
+
+
+def _rng_states() -> dict:
+    import random
+
+    import numpy as np
+    import torch
+
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_states(st: dict) -> None:
+    import random
+
+    import numpy as np
+    import torch
+
+    torch.set_rng_state(st["torch"])
+    np.random.set_state(st["numpy"])
+    random.setstate(st["python"])
+
+
+def _save_checkpoint(path: Path, slam, done: int, wall: float, fingerprint: dict) -> None:
+    import torch
+
+    from slam_core.io.atomic import write_atomic
+
+    from slam_core.io.outdir import FolderError, write_failure_line
+
+    state = {"fingerprint": fingerprint, "done": done, "wall_s": wall, "slam": slam, "rng": _rng_states()}
+    try:
+        write_atomic(path, lambda p: torch.save(state, p))
+    except (RuntimeError, OSError) as e:
+        raise FolderError(write_failure_line(path, e)) from None
+
+
+def _load_checkpoint(path: Path, fingerprint: dict):
+    """The checkpoint at ``path`` when it was made by this very configuration, else None."""
+    import torch
+
+    if not path.is_file():
+        return None
+    try:
+        state = torch.load(path, weights_only=False)
+    except Exception:  # a torn or foreign file is not a checkpoint: the variant restarts
+        return None
+    if not isinstance(state, dict) or state.get("fingerprint") != fingerprint:
+        return None
+    return state
+
+
+def _fingerprint(key: str, cfg, variant: Variant, data) -> dict:
+    return {"system": key, "config": cfg.to_dict(), "variant": variant.tag, "data": str(Path(data).resolve())}
+
+
 def run_system(key: str, data, out, cfg, variant: Variant | None = None, progress: bool = True,
-               evaluate: bool = True) -> dict:
-    """Run one variant of a system over a sequence into the run folder ``out``; returns its summary
-    (frames, lost, gaussians, timings, and the evaluation where the sequence has ground truth)."""
+               evaluate: bool = True, force: bool = False, resume: bool = False, checkpoint_every: int = 0) -> dict:
+    """Run one variant of a system over a sequence into the run folder ``out`` (locked, marked complete
+    when finished: slam_core.io.outdir); returns its summary (frames, lost, gaussians, timings, and the
+    evaluation where the sequence has ground truth)."""
+    from slam_core.io.outdir import OutputFolder
+
+    spec = get_system(key)
+    variant = variant or spec.variants(cfg, (), ())[0]
+    with OutputFolder(out, "run", force=force, resume=resume, info={"system": key}) as od:
+        prev = od.previous or {}
+        if od.resuming and prev.get("state") == "complete" and "summary" in prev:
+            od.complete(summary=prev["summary"])
+            return prev["summary"]
+        summary = _run_variant(key, data, Path(out), cfg, variant, progress, evaluate, od, checkpoint_every)
+        od.complete(summary=_jsonable(summary))
+    return summary
+
+
+def _jsonable(summary: dict) -> dict:
+    import json
+
+    return json.loads(json.dumps({k: v for k, v in summary.items() if k != "plots"}, default=float))
+
+
+def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: bool, evaluate: bool, od,
+                 checkpoint_every: int) -> dict:
+    """The frame loop of one variant into ``out`` (a folder ``od`` holds locked). Every
+    ``checkpoint_every`` frames the system's whole state goes to ``.checkpoint.pt``; a resumed run
+    picks up there and gives the same bytes as an uninterrupted one (docs/run-format.md)."""
     from slam_core.data import open_sequence
     from slam_core.slam.run_folder import resolve_prior, write_run
     from slam_core.utils.progress import Progress
 
     spec = get_system(key)
-    variant = variant or spec.variants(cfg, (), ())[0]
     seq = open_sequence(data)
     prior_spec, prior, _ = resolve_prior(cfg, seq)
     n = len(seq) if not cfg.max_frames else min(cfg.max_frames, len(seq))
     if n < spec.min_frames(cfg):
         raise BlendslamError(f"{spec.title} needs at least {spec.min_frames(cfg)} frames, the sequence has {n}")
-    slam, extra = spec.build(cfg, seq, prior, variant)
-    bar = Progress(n, desc=f"{key}{'/' + variant.tag if variant.tag else ''}", enabled=progress)
-    t_start = time.perf_counter()
     init = spec.init_indices(cfg, n)
-    slam.initialize([seq[i] for i in init])
-    bar.update(len(init))
-    skip = set(init)
-    for i in range(n):
-        if i in skip:
-            continue
-        slam.step(seq[i])
+    order = list(init) + [i for i in range(n) if i not in set(init)]  # the order frames are consumed in
+    ck_path, fp = out / CHECKPOINT_NAME, _fingerprint(key, cfg, variant, data)
+    state = _load_checkpoint(ck_path, fp) if od.resuming else None
+    bar = Progress(n, desc=f"{key}{'/' + variant.tag if variant.tag else ''}", enabled=progress,
+                   initial=state["done"] if state else 0)
+    t_start = time.perf_counter()
+    if state is not None:
+        slam, done, wall_before = state["slam"], state["done"], state["wall_s"]
+        _set_rng_states(state["rng"])
+        _, extra = spec.build(cfg, seq, prior, variant)  # the extra config.json entries only
+    else:
+        slam, extra = spec.build(cfg, seq, prior, variant)
+        slam.initialize([seq[i] for i in init])
+        bar.update(len(init))
+        done, wall_before = len(init), 0.0
+    for k in range(done, n):
+        slam.step(seq[order[k]])
         bar.update()
+        if checkpoint_every > 0 and (k + 1) % checkpoint_every == 0 and k + 1 < n:
+            _save_checkpoint(ck_path, slam, k + 1, wall_before + time.perf_counter() - t_start, fp)
+            od.keep_on_failure = True
     gmap = slam.finalize()
-    wall = time.perf_counter() - t_start
+    wall = wall_before + time.perf_counter() - t_start
     if spec.after is not None:
         gmap = spec.after(slam, seq, gmap)
-    summary = write_run(Path(out), seq, slam.results, gmap, cfg,
-                        {"resolved_prior": prior_spec, **extra, "variant": variant.tag or "full", "data": str(data)},
+    summary = write_run(out, seq, slam.results, gmap, cfg,
+                        {"resolved_prior": prior_spec, **extra, "variant": variant.tag or "full", "data": str(data),
+                         "sequence": sequence_fingerprint(seq)},
                         slam.timings, wall, events=slam.events)
     summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     summary["keyframes"] = sum(r.fused for r in slam.results)
@@ -113,17 +206,66 @@ def run_system(key: str, data, out, cfg, variant: Variant | None = None, progres
     if evaluate and seq.has_groundtruth:
         from slam_core.metrics.evaluate import evaluate_run
 
-        summary.update(evaluate_run(out, seq))
+        summary.update(evaluate_run(out, seq, check_complete=False))
+    ck_path.unlink(missing_ok=True)
     return summary
 
 
-def run_variants(key: str, data, out, cfg, baselines=(), ablations=(), progress: bool = True) -> dict:
+def sequence_fingerprint(seq) -> dict:
+    """What identifies the sequence a run was made on (``eval`` refuses another one)."""
+    t = seq.timestamps()
+    meta = getattr(seq, "meta", None) or {}
+    fp = {"frames": len(seq), "t_first": float(t[0]) if len(t) else None, "t_last": float(t[-1]) if len(t) else None}
+    if meta.get("params"):
+        fp["params"] = meta["params"]
+    return fp
+
+
+def run_variants(key: str, data, out, cfg, baselines=(), ablations=(), progress: bool = True, force: bool = False,
+                 resume: bool = False, checkpoint_every: int = 0) -> dict:
     """The method into ``out`` and each baseline / ablation into its sub-folder (``baselines/NAME``,
-    ``ablations/NAME``), each evaluated; returns {variant name: summary}."""
+    ``ablations/NAME``), each evaluated; returns {variant name: summary}. ``out`` is locked for the
+    whole run and marked complete after the last variant; each variant's folder gets its own marker, and
+    ``resume`` keeps the variants already finished with this configuration (and a variant's checkpoint)."""
+    from slam_core.io.outdir import OutputFolder, mark, read_state
+
     spec = get_system(key)
+    variants = spec.variants(cfg, tuple(baselines), tuple(ablations))
+    out = Path(out)
     table = {}
-    for v in spec.variants(cfg, tuple(baselines), tuple(ablations)):
-        vcfg = replace(cfg, **dict(v.overrides))
-        table[v.name] = run_system(key, data, Path(out) / v.subdir if v.subdir else Path(out), vcfg, v,
-                                   progress=progress)
+    plan = {v.name: {"subdir": v.subdir, "config": _jsonable(replace(cfg, **dict(v.overrides)).to_dict())}
+            for v in variants}
+    with OutputFolder(out, "run", force=force, resume=resume, info={"system": key, "data": str(data)}) as od:
+        prev = (od.previous or {}).get("variants", {}) if od.resuming else {}
+        if od.resuming and (od.previous or {}).get("system") not in (None, key):
+            raise BlendslamError(f"{out}: holds an interrupted {od.previous.get('system')} run; use --force")
+        changed = sorted(name for name, p in prev.items() if name in plan and p.get("config") != plan[name]["config"])
+        if od.resuming and (changed or (od.previous or {}).get("data") not in (None, str(data))):
+            raise BlendslamError(f"{out}: holds an interrupted run of another configuration or sequence "
+                                 f"({', '.join(changed) or 'data'}); add --force to replace it")
+        status = {name: dict(p, state="pending") for name, p in plan.items()}
+        for v in variants:
+            vcfg = replace(cfg, **dict(v.overrides))
+            vout = out / v.subdir if v.subdir else out
+            old = prev.get(v.name, {})
+            if (old.get("state") == "complete" and old.get("config") == plan[v.name]["config"]
+                    and (v.subdir == "" or (read_state(vout) or {}).get("state") == "complete")):
+                table[v.name] = old["summary"]
+                status[v.name] = old
+                continue
+            if v.subdir:
+                if vout.exists() and not od.resuming:
+                    import shutil
+
+                    shutil.rmtree(vout)
+                vout.mkdir(parents=True, exist_ok=True)
+                mark(vout, "run", "writing", system=key)
+            od.progress(variants=status)
+            summary = _run_variant(key, data, vout, vcfg, v, progress, True, od, checkpoint_every)
+            table[v.name] = summary
+            status[v.name] = dict(plan[v.name], state="complete", summary=_jsonable(summary))
+            od.keep_on_failure = True
+            if v.subdir:
+                mark(vout, "run", "complete", system=key, summary=status[v.name]["summary"])
+        od.complete(variants=status)
     return table

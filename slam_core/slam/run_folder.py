@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
+from slam_core.io.atomic import atomic_path, write_atomic, write_text_atomic
 from slam_core.io.tum import write_tum
+
+
+def save_map(gmap, path: Path) -> None:
+    """map.ply and its features sidecar (map.features.npy), each written under a temporary name first."""
+    path = Path(path)
+    side = path.with_suffix(".features.npy")
+    with atomic_path(path) as tmp:
+        gmap.save_ply(tmp)  # writes tmp and, with features, tmp's own sidecar
+        tmp_side = tmp.with_suffix(".features.npy")
+        if tmp_side.exists():
+            os.replace(tmp_side, side)
+        elif side.exists():
+            side.unlink()
 
 
 def write_run(out: Path, seq, results, gmap, cfg, extra_config: dict, timings_s: dict, wall_s: float,
@@ -19,24 +34,23 @@ def write_run(out: Path, seq, results, gmap, cfg, extra_config: dict, timings_s:
     out.mkdir(parents=True, exist_ok=True)
     results = sorted(results, key=lambda r: r.index)
     stamps = seq.timestamps()
-    write_tum(out / "trajectory.txt", stamps[[r.index for r in results]], np.stack([r.T_world_cam for r in results]))
-    (out / "keyframes.txt").write_text("".join(f"{r.index}\n" for r in results if r.fused))
+    write_atomic(out / "trajectory.txt",
+        lambda p: write_tum(p, stamps[[r.index for r in results]], np.stack([r.T_world_cam for r in results])))
+    write_text_atomic(out / "keyframes.txt", "".join(f"{r.index}\n" for r in results if r.fused))
     lost = [r.index for r in results if r.status.is_lost]
     track = [{"frame": r.index, "status": r.status.value, "fitness": r.fitness, **r.stats} for r in results]
-    (out / "tracking.json").write_text(json.dumps({"frames": track, "events": events or []}, indent=1)
-                                       if events is not None else json.dumps(track, indent=1))
-    gmap.save_ply(out / "map.ply")
-    gmap.save_state(out / "map.state.npz")
-    cfg.save(out / "config.json")
-    cfg_json = json.loads((out / "config.json").read_text())
-    cfg_json.update(extra_config)
-    (out / "config.json").write_text(json.dumps(cfg_json, indent=2) + "\n")
+    write_text_atomic(out / "tracking.json", json.dumps({"frames": track, "events": events or []}, indent=1)
+                      if events is not None else json.dumps(track, indent=1))
+    save_map(gmap, out / "map.ply")
+    write_atomic(out / "map.state.npz", gmap.save_state)
+    cfg_json = {"system": type(cfg).__name__, **cfg.to_dict(), **extra_config}
+    write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2) + "\n")
     n_proc = max(1, len(results))
     backend = {k: v for k, v in timings_s.items() if k != "prior"}
     timings = {"wall_s": wall_s, "frames": len(results), "ms_per_frame": 1000 * wall_s / n_proc,
                "backend_ms_per_frame": 1000 * sum(backend.values()) / n_proc,
                "stages_ms_per_frame": {k: 1000 * v / n_proc for k, v in timings_s.items()}, "lost_frames": lost}
-    (out / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+    write_text_atomic(out / "timings.json", json.dumps(timings, indent=2) + "\n")
     return {"frames": len(results), "lost": len(lost), "gaussians": len(gmap), **timings}
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from slam_core.data.sequence import Sequence
+from slam_core.errors import BlendslamError, DatasetError
 from slam_core.io.images import write_png
 
 
@@ -44,14 +45,20 @@ def write_contact_sheet(seq: Sequence, out, n_frames: int = 4) -> Path:
 
     n = len(seq)
     if n == 0:
-        raise ValueError("sequence has no frames")
+        raise DatasetError(f"{getattr(seq, 'root', seq)}: the sequence has no frames")
+    if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1:
+        raise BlendslamError(f"a contact sheet needs at least one frame, got {n_frames!r}")
     idx = np.unique(np.linspace(0, n - 1, min(n_frames, n)).round().astype(int))
     rows = []
     titles = ["rgb", "depth", "normal", "instance", "class"]
     for i in idx:
         f = seq[i]
-        tiles = [f.rgb, depth_colors(f.depth), normal_colors(f.normal), label_colors(f.instance),
-                 label_colors(f.class_id.astype(np.uint32) * 7919 + 1) * (f.class_id > 0)[..., None]]
+        blank = np.zeros_like(f.rgb)  # a dataset without that modality (TUM has no normals or labels)
+        tiles = [f.rgb, blank if f.depth is None else depth_colors(f.depth),
+                 blank if f.normal is None else normal_colors(f.normal),
+                 blank if f.instance is None else label_colors(f.instance),
+                 blank if f.class_id is None
+                 else label_colors(f.class_id.astype(np.uint32) * 7919 + 1) * (f.class_id > 0)[..., None]]
         row = np.concatenate([np.pad(t, ((2, 2), (2, 2), (0, 0)), constant_values=255) for t in tiles], 1)
         rows.append(row)
     sheet = np.concatenate(rows, 0)
@@ -65,5 +72,7 @@ def write_contact_sheet(seq: Sequence, out, n_frames: int = 4) -> Path:
     sheet = np.concatenate([header, sheet], 0)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_png(out, sheet)
+    from slam_core.io.atomic import write_atomic
+
+    write_atomic(out, lambda p: write_png(p, sheet))  # never half a PNG at ``out``
     return out

@@ -1,0 +1,42 @@
+"""Keep C libraries quiet: libpng and OpenEXR print their own messages about a corrupt file (on file
+descriptors 2 and 1) before blendslam turns the failure into its one-line error.
+``BLENDSLAM_DEBUG=1`` lets them through."""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from contextlib import contextmanager
+
+_lock = threading.Lock()
+
+
+@contextmanager
+def quiet_native_output():
+    """Send what native code writes to fds 1 and 2 to /dev/null while the block runs (Python's
+    ``sys.stdout`` / ``sys.stderr`` are flushed first; the redirection is serialised by a lock)."""
+    if os.environ.get("BLENDSLAM_DEBUG"):
+        yield
+        return
+    with _lock:
+        saved = {}
+        for fd, stream in ((1, sys.stdout), (2, sys.stderr)):
+            try:
+                stream.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+            try:
+                saved[fd] = os.dup(fd)
+            except OSError:  # no such descriptor (a detached process): nothing to silence
+                pass
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            for fd in saved:
+                os.dup2(null, fd)
+            yield
+        finally:
+            for fd, keep in saved.items():
+                os.dup2(keep, fd)
+                os.close(keep)
+            os.close(null)
