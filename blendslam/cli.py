@@ -179,11 +179,9 @@ def _run(a) -> int:
 
 
 def _query(a) -> int:
-    from pathlib import Path
-
+    from slam_core.io.atomic import write_atomic, write_text_atomic
+    from slam_core.io.outdir import locked, require_complete
     from slam_core.monoem.query import assign_classes, load_features, score, text_encoder_for
-
-    from slam_core.io.outdir import require_complete
 
     if a.text is not None and a.text_opt is not None:
         raise BlendslamError("give the text query once: as an argument or as --text, not both")
@@ -207,22 +205,24 @@ def _query(a) -> int:
         raise BlendslamError(f"{Path(a.run) / 'map.ply'}: the map has no Gaussians to query")
     enc = text_encoder_for(a.run)
     out = Path(a.run) / "query"
-    out.mkdir(exist_ok=True)
-    if names:
-        best, sim = assign_classes(F, enc, names)
-        counts = {n: int((best == i).sum()) for i, n in enumerate(names)}
-        np.save(out / "classes.npy", best)
-        (out / "classes.json").write_text(json.dumps({"names": names, "counts": counts}, indent=2))
-        for n, c in counts.items():
-            print(f"  {n:<20} {c:>7} Gaussians")
-        result = {"classes": names, "counts": counts}
-    else:
-        s = score(F, enc.encode([text])[0])
-        hit = s >= a.threshold
-        np.save(out / "scores.npy", s)
-        print(f"'{text}': {int(hit.sum())} of {len(s)} Gaussians at cosine >= {a.threshold} (max {s.max():.3f})")
-        result = {"query": text, "threshold": a.threshold, "matches": int(hit.sum()), "gaussians": len(s),
-                  "max_score": float(s.max()), "centroid": gm.means.numpy()[hit].mean(0).tolist() if hit.any() else None}
+    with locked(a.run, "run"):  # adding to a finished run: one writer at a time, files renamed into place
+        out.mkdir(exist_ok=True)
+        if names:
+            best, sim = assign_classes(F, enc, names)
+            counts = {n: int((best == i).sum()) for i, n in enumerate(names)}
+            write_atomic(out / "classes.npy", lambda p: np.save(p, best))
+            write_text_atomic(out / "classes.json", json.dumps({"names": names, "counts": counts}, indent=2))
+            for n, c in counts.items():
+                print(f"  {n:<20} {c:>7} Gaussians")
+            result = {"classes": names, "counts": counts}
+        else:
+            s = score(F, enc.encode([text])[0])
+            hit = s >= a.threshold
+            write_atomic(out / "scores.npy", lambda p: np.save(p, s))
+            print(f"'{text}': {int(hit.sum())} of {len(s)} Gaussians at cosine >= {a.threshold} (max {s.max():.3f})")
+            result = {"query": text, "threshold": a.threshold, "matches": int(hit.sum()), "gaussians": len(s),
+                      "max_score": float(s.max()),
+                      "centroid": gm.means.numpy()[hit].mean(0).tolist() if hit.any() else None}
     if a.json:
         print(json.dumps(result))
     return 0

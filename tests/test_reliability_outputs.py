@@ -270,7 +270,8 @@ def test_run_killed_at_random_moments_resumes_byte_identical(room, tmp_path):
     assert res["kills"] == 3 and not res["errors"] and res["files_differing"] == [] and res["frames_lost"] == 0, res
 
 
-@pytest.mark.parametrize("cmd", ["run", "generate", "export-prior", "contact-sheet", "blender-export"])
+@pytest.mark.parametrize("cmd", ["run", "generate", "export-prior", "contact-sheet", "blender-export",
+                                 "blender-import", "addon-build", "query"])
 def test_an_out_that_is_a_file_or_unwritable(room, finished_run, tmp_path, cmd):
     blocker = tmp_path / "file"
     blocker.write_text("x")
@@ -279,7 +280,10 @@ def test_an_out_that_is_a_file_or_unwritable(room, finished_run, tmp_path, cmd):
                 "generate": ("generate", "indoor", "--out", out, "--frames", 3, *GEN_TINY),
                 "export-prior": ("export-prior", "--data", room, "--out", out, "--quiet"),
                 "contact-sheet": ("contact-sheet", room, "--out", Path(out) / "sheet.png"),
-                "blender-export": ("blender", "export", "--run", finished_run, "--out", Path(out) / "b.npz")}[cmd]
+                "blender-export": ("blender", "export", "--run", finished_run, "--out", Path(out) / "b.npz"),
+                "blender-import": ("blender", "import", "--run", finished_run, "--out", Path(out) / "s.blend"),
+                "addon-build": ("addon", "build", "--out", out),
+                "query": ("query", "--run", out, "chair")}[cmd]
         one_line_error(run_cli(*args), args[0])
     assert blocker.read_text() == "x"
 
