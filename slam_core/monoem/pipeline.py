@@ -4,6 +4,7 @@ foundation model's dense predictions, localised by ICP + coloured ICP. docs/mono
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -26,6 +27,27 @@ def _robust_sim3(src, dst, iters=3):
         r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
         keep = r <= np.percentile(r, 80)
     return R, t, s
+
+
+@contextmanager
+def _open3d_serial():
+    """Open3D (0.20) parallelises with TBB, and its coloured ICP sums the normal equations (and the
+    fitness) over the threads in a schedule-dependent order: the same clouds gave poses differing in
+    the last bits from run to run, even with OMP_NUM_THREADS=1 (TBB ignores it). One TBB thread makes
+    the reduction order fixed, so a run is byte-identical run to run and for any thread count."""
+    import open3d as o3d
+
+    prev = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(prev)
+
+
+def _colored_icp(*args, **kw):
+    with _open3d_serial():
+        return colored_icp(*args, **kw)
 
 
 def _map_samples(gm: GaussianMap, lo, hi) -> PointSet:
@@ -131,15 +153,15 @@ class MonoEMGS:
         D = np.eye(4)
         if len(target) >= 50:
             try:
-                r = colored_icp(PointSet(world.pts, world.normals, world.colors), target, voxels=cfg.icp_voxels,
-                                iterations=cfg.icp_iterations)
+                r = _colored_icp(PointSet(world.pts, world.normals, world.colors), target, voxels=cfg.icp_voxels,
+                                 iterations=cfg.icp_iterations)
                 D, fitness = r.T_target_source, r.fitness
             except RegistrationError:
                 fitness = 0.0
         if fitness < cfg.min_fitness:  # relocalise against the whole map
             big = _map_samples(self.map, self.map.means.min(0).values.numpy() - 1, self.map.means.max(0).values.numpy() + 1)
             try:
-                r = colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04))
+                r = _colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04))
                 D, fitness = r.T_target_source, r.fitness
                 status = FrameStatus.RELOCALIZED
             except RegistrationError:

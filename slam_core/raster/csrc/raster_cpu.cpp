@@ -5,17 +5,21 @@
 // backward. Semantics follow 3D Gaussian Splatting: alpha = min(0.99, o * exp(power)), Gaussians with
 // alpha < 1/255 are skipped, a pixel stops before the Gaussian that would bring its transmittance
 // below 1e-4. Pixel (u, v) has its centre at integer coordinates (OpenCV convention).
+//
+// Determinism: every output is bitwise reproducible and independent of the number of threads and of
+// how OpenMP hands tiles to them. Binning is serial, each tile's list is stably sorted (equal depths
+// keep increasing index), a pixel is only ever written by the one tile that holds it, and the
+// backward pass writes each (tile, Gaussian) pair's gradient into its own row and then sums each
+// Gaussian's rows in increasing tile order (no per-thread partial sums, no atomics).
 #include <torch/extension.h>
 
 #include <algorithm>
 #include <cmath>
+#include <climits>
 #include <cstdint>
+#include <memory>
 #include <numeric>
 #include <vector>
-
-#ifdef _OPENMP
-#include <omp.h>
-#endif
 
 namespace {
 
@@ -23,22 +27,6 @@ constexpr int TILE = 16;
 constexpr float ALPHA_MIN = 1.0f / 255.0f;
 constexpr float ALPHA_MAX = 0.99f;
 constexpr float T_MIN = 1e-4f;
-
-inline int nthreads() {
-#ifdef _OPENMP
-  return omp_get_max_threads();
-#else
-  return 1;
-#endif
-}
-
-inline int thread_id() {
-#ifdef _OPENMP
-  return omp_get_thread_num();
-#else
-  return 0;
-#endif
-}
 
 void check_cpu_f32(const torch::Tensor& t, const char* name) {
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
@@ -52,6 +40,19 @@ std::vector<float> power_floor(const float* op, int64_t N) {
   std::vector<float> p(N);
   for (int64_t i = 0; i < N; ++i) p[i] = op[i] > 0.0f ? std::log(ALPHA_MIN / op[i]) - 1e-3f : 1.0f;
   return p;
+}
+
+// The tiles [x0, x1) x [y0, y1) a Gaussian is binned to: those its 3-sigma box touches (empty when
+// r <= 0). The backward pass recomputes it to find a (tile, Gaussian) pair's gradient row, so both
+// passes must use this one function.
+inline void tile_rect(float mx, float my, int32_t r, int tx, int ty, int& x0, int& x1, int& y0, int& y1) {
+  x0 = x1 = y0 = y1 = 0;
+  if (r <= 0) return;
+  const float rad = (float)r;
+  x0 = std::min(tx, std::max(0, (int)std::floor((mx - rad) / TILE)));
+  x1 = std::min(tx, std::max(0, (int)std::floor((mx + rad) / TILE) + 1));
+  y0 = std::min(ty, std::max(0, (int)std::floor((my - rad) / TILE)));
+  y1 = std::min(ty, std::max(0, (int)std::floor((my + rad) / TILE) + 1));
 }
 
 // Pixels of the tile inside the Gaussian's 3-sigma box |u - mx| <= r, |v - my| <= r, as local
@@ -80,14 +81,8 @@ std::vector<torch::Tensor> bin_and_sort(torch::Tensor means2d, torch::Tensor dep
   std::vector<int32_t> rect(4 * N);
   std::vector<int64_t> counts(n_tiles + 1, 0);
   for (int64_t i = 0; i < N; ++i) {
-    int x0 = 0, x1 = 0, y0 = 0, y1 = 0;
-    if (r[i] > 0) {
-      const float mx = m[2 * i], my = m[2 * i + 1], rad = (float)r[i];
-      x0 = std::min(tx, std::max(0, (int)std::floor((mx - rad) / TILE)));
-      x1 = std::min(tx, std::max(0, (int)std::floor((mx + rad) / TILE) + 1));
-      y0 = std::min(ty, std::max(0, (int)std::floor((my - rad) / TILE)));
-      y1 = std::min(ty, std::max(0, (int)std::floor((my + rad) / TILE) + 1));
-    }
+    int x0, x1, y0, y1;
+    tile_rect(m[2 * i], m[2 * i + 1], r[i], tx, ty, x0, x1, y0, y1);
     rect[4 * i] = x0; rect[4 * i + 1] = x1; rect[4 * i + 2] = y0; rect[4 * i + 3] = y1;
     for (int y = y0; y < y1; ++y)
       for (int x = x0; x < x1; ++x) counts[y * tx + x + 1]++;
@@ -239,11 +234,40 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
   const int C = feats.size(1);
   const int tx = (width + TILE - 1) / TILE, ty = (height + TILE - 1) / TILE;
   const int P = 6 + C;  // per-Gaussian grad slots: mean(2) conic(3) opacity(1) feats(C)
-  const int nt = nthreads();
-  std::vector<float> local((size_t)nt * N * P, 0.0f);
-  const float *m = means2d.data_ptr<float>(), *cn = conics.data_ptr<float>(), *op = opacities.data_ptr<float>();
-  const float *f = feats.data_ptr<float>(), *bgp = bg.data_ptr<float>();
+  const int64_t M = sorted_ids.size(0);
+  const float* m = means2d.data_ptr<float>();
   const int32_t* rad = radii.data_ptr<int32_t>();
+  // One row of P gradient slots per (tile, Gaussian) pair, Gaussian-major: Gaussian g's rows start at
+  // at[g].first, one per tile of its tile_rect in row-major (= increasing tile) order. A pair's row is
+  // written only by the one thread that runs its tile, whatever the schedule, and only where the
+  // pair contributes (hit = 1); rows with hit = 0 are never read, so the rows need no initialisation.
+  TORCH_CHECK(M < INT32_MAX, "too many (tile, Gaussian) pairs");
+  struct Rows { int32_t first, x0, y0, w; };  // w = x1 - x0 of the Gaussian's tile_rect
+  std::vector<Rows> at(N + 1);
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < N; ++i) {
+    int x0, x1, y0, y1;
+    tile_rect(m[2 * i], m[2 * i + 1], rad[i], tx, ty, x0, x1, y0, y1);
+    at[i] = {(x1 - x0) * (y1 - y0), x0, y0, x1 - x0};
+  }
+  int64_t n_rows = 0;  // areas to offsets (serial: integers, any order would do)
+  for (int64_t i = 0; i < N; ++i) {
+    const int32_t area = at[i].first;
+    at[i].first = (int32_t)n_rows;
+    n_rows += area;
+  }
+  at[N] = {(int32_t)n_rows, 0, 0, 0};
+  TORCH_CHECK(n_rows == M, "sorted_ids does not come from bin_and_sort of these means2d / radii");
+  std::unique_ptr<float[]> rows(new float[(size_t)std::max<int64_t>(M, 1) * P]);
+  float* E = rows.get();
+  std::vector<uint8_t> hit(std::max<int64_t>(M, 1), 0);
+  // the row index of Gaussian g in tile (cx, cy)
+  auto row = [&](int g, int cx, int cy) {
+    const Rows& a = at[g];
+    return (int64_t)a.first + (int64_t)(cy - a.y0) * a.w + (cx - a.x0);
+  };
+  const float *cn = conics.data_ptr<float>(), *op = opacities.data_ptr<float>();
+  const float *f = feats.data_ptr<float>(), *bgp = bg.data_ptr<float>();
   const int32_t *rg = tile_ranges.data_ptr<int32_t>(), *ids = sorted_ids.data_ptr<int32_t>();
   const float *fT = finalT.data_ptr<float>(), *go = grad_out.data_ptr<float>(), *ga = grad_alpha.data_ptr<float>();
   const int32_t* nc = ncon.data_ptr<int32_t>();
@@ -251,12 +275,11 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
   const float* pmin = pminv.data();
 #pragma omp parallel
   {
-    float* G = local.data() + (size_t)thread_id() * N * P;
     std::vector<float> Tpx(TILE * TILE), behind((size_t)TILE * TILE * C), behind_a(TILE * TILE), gl(P);
     std::vector<int32_t> ncl(TILE * TILE);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < tx * ty; ++t) {
-      const int bx = (t % tx) * TILE, by = (t / tx) * TILE;
+      const int cx = t % tx, cy = t / tx, bx = cx * TILE, by = cy * TILE;
       const int tw = std::min<int>(TILE, width - bx), th = std::min<int>(TILE, height - by);
       const int s0 = rg[2 * t];
       int jmax = s0;
@@ -270,7 +293,8 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
           for (int c = 0; c < C; ++c) behind[(size_t)k * C + c] = bgp[c];
           behind_a[k] = 0.0f;
         }
-      // back to front: each pixel sees the Gaussians it composited, in reverse order
+      // back to front: each pixel sees the Gaussians it composited, in reverse order (the entries
+      // behind every pixel's last one get no gradient and keep hit = 0)
       for (int j = jmax - 1; j >= s0; --j) {
         const int g = ids[j];
         const float mx = m[2 * g], my = m[2 * g + 1];
@@ -319,25 +343,34 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
           }
         }
         if (touched) {
-          float* Gg = G + (int64_t)g * P;
-          for (int q = 0; q < P; ++q) Gg[q] += gl[q];
+          const int64_t k = row(g, cx, cy);
+          std::copy(gl.begin(), gl.end(), E + (size_t)k * P);
+          hit[k] = 1;
         }
       }
     }
   }
-  auto gm = torch::zeros({N, 2}, torch::dtype(torch::kFloat32));
-  auto gc = torch::zeros({N, 3}, torch::dtype(torch::kFloat32));
-  auto gop = torch::zeros({N}, torch::dtype(torch::kFloat32));
-  auto gf = torch::zeros({N, C}, torch::dtype(torch::kFloat32));
+  // each Gaussian's hit rows, summed in increasing tile order, in parallel over Gaussians
+  auto gm = torch::empty({N, 2}, torch::dtype(torch::kFloat32));
+  auto gc = torch::empty({N, 3}, torch::dtype(torch::kFloat32));
+  auto gop = torch::empty({N}, torch::dtype(torch::kFloat32));
+  auto gf = torch::empty({N, C}, torch::dtype(torch::kFloat32));
   float *pm = gm.data_ptr<float>(), *pc = gc.data_ptr<float>(), *po = gop.data_ptr<float>(), *pf = gf.data_ptr<float>();
-#pragma omp parallel for schedule(static)
-  for (int64_t i = 0; i < N; ++i) {
-    for (int th = 0; th < nt; ++th) {
-      const float* Gg = local.data() + ((size_t)th * N + i) * P;
-      pm[2 * i] += Gg[0]; pm[2 * i + 1] += Gg[1];
-      pc[3 * i] += Gg[2]; pc[3 * i + 1] += Gg[3]; pc[3 * i + 2] += Gg[4];
-      po[i] += Gg[5];
-      for (int c = 0; c < C; ++c) pf[i * C + c] += Gg[6 + c];
+#pragma omp parallel
+  {
+    std::vector<float> acc(P);
+#pragma omp for schedule(static)
+    for (int64_t i = 0; i < N; ++i) {
+      std::fill(acc.begin(), acc.end(), 0.0f);
+      for (int64_t k = at[i].first; k < at[i + 1].first; ++k) {
+        if (!hit[k]) continue;
+        const float* Gk = E + (size_t)k * P;
+        for (int q = 0; q < P; ++q) acc[q] += Gk[q];
+      }
+      pm[2 * i] = acc[0]; pm[2 * i + 1] = acc[1];
+      pc[3 * i] = acc[2]; pc[3 * i + 1] = acc[3]; pc[3 * i + 2] = acc[4];
+      po[i] = acc[5];
+      for (int c = 0; c < C; ++c) pf[i * C + c] = acc[6 + c];
     }
   }
   return {gm, gc, gop, gf};
