@@ -125,8 +125,22 @@ def _load_checkpoint(path: Path, fingerprint: dict):
     return state
 
 
+def _code_version() -> str:
+    """SHA-256 of slam_core's Python sources and the rasterizer's C++: a checkpoint is a pickle of live
+    objects, so one made by other code is never resumed (the variant restarts instead)."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for p in sorted([*root.rglob("*.py"), *root.rglob("*.cpp")]):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
 def _fingerprint(key: str, cfg, variant: Variant, data) -> dict:
-    return {"system": key, "config": cfg.to_dict(), "variant": variant.tag, "data": str(Path(data).resolve())}
+    return {"system": key, "config": cfg.to_dict(), "variant": variant.tag, "data": str(Path(data).resolve()),
+            "code": _code_version()}
 
 
 def run_system(key: str, data, out, cfg, variant: Variant | None = None, progress: bool = True,
