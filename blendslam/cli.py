@@ -130,10 +130,102 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--threshold", type=_float_in(-1.0, 1.0), default=0.5, help="cosine threshold in [-1, 1]")
     q.add_argument("--classes", default=None, help="comma-separated names: assign each Gaussian its best class")
     q.add_argument("--json", action="store_true")
+    b = sub.add_parser("bench", help="run a suite of sequences x systems (then: bench report DIR, bench compare OLD NEW)",
+                       description="blendslam bench SUITE --out DIR runs a suite (a built-in name: smoke, indoor, "
+                                   "outdoor, or a .toml file; docs/benchmarks.md); the same command resumes an "
+                                   "interrupted one. blendslam bench report DIR writes report.md / report.html; "
+                                   "blendslam bench compare OLD NEW exits 1 when NEW regressed.")
+    add_bench_run_arguments(b)
     from blendslam.blender_cli import add_parsers as add_blender_parsers
 
     add_blender_parsers(sub)
     return p
+
+
+def add_bench_run_arguments(b) -> None:
+    b.add_argument("suite", help="a built-in suite (smoke, indoor, outdoor) or a suite .toml file")
+    b.add_argument("--out", required=True, help="the bench folder (results, runs, logs, report)")
+    b.add_argument("--workers", type=_int_at_least(1), default=1, help="jobs at once, as local processes (default 1)")
+    b.add_argument("--threads", type=_int_at_least(1), default=None,
+                   help="threads per job (default: the cores / --workers; 1 on Ray)")
+    b.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the jobs as Ray tasks: on the cluster at ADDRESS (or 'auto'), else a local Ray")
+    b.add_argument("--ray-retries", type=_int_at_least(0), default=3, help="Ray retries of a job whose worker died")
+    b.add_argument("--cache", default=None,
+                   help="the sequence cache, shared between suites (default $BLENDSLAM_CACHE or ~/.cache/blendslam/sequences)")
+    b.add_argument("--force", action="store_true", help="replace what --out holds and run every job again")
+    b.add_argument("--retry-failed", action="store_true", help="run the jobs recorded as failed again")
+    b.add_argument("--quiet", action="store_true", help="no progress bar (the per-job lines stay)")
+    b.add_argument("--json", action="store_true", help="print the aggregate as one JSON object, the last line")
+
+
+def _bench_parsers():
+    rp = _SubParser(prog="blendslam bench report", description="a bench folder's report: report.md and report.html")
+    rp.add_argument("dir", help="the bench folder")
+    rp.add_argument("--json", action="store_true", help="print the aggregate as one JSON object, the last line")
+    cp = _SubParser(prog="blendslam bench compare",
+                    description="regressions of NEW against OLD (exit code 1 when something regressed)")
+    cp.add_argument("old", help="the reference bench folder")
+    cp.add_argument("new", help="the bench folder to check")
+    cp.add_argument("--json", action="store_true", help="print the comparison as one JSON object, the last line")
+    return rp, cp
+
+
+def _bench(a) -> int:
+    import signal
+
+    from blendslam.bench.runner import run_suite
+    from blendslam.bench.suite import load_suite
+
+    suite = load_suite(a.suite)
+    if a.ray is not None and a.workers != 1:
+        raise BlendslamError("--workers is for local processes; on Ray the cluster's CPUs decide (use --threads)")
+    if a.force and a.retry_failed:
+        raise BlendslamError("--force already runs every job again; drop --retry-failed")
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a terminated bench stops like Ctrl-C
+    run_suite(suite, a.out, workers=a.workers, ray=a.ray or None, use_ray=a.ray is not None, threads=a.threads,
+              cache=a.cache, force=a.force, retry_failed=a.retry_failed, progress=not a.quiet,
+              ray_retries=a.ray_retries)
+    if a.json:
+        from blendslam.bench.report import report_data
+
+        d = report_data(a.out)
+        d.pop("_jobs")
+        d.pop("_results")
+        print(json.dumps(d, default=float))
+    return 0
+
+
+def _bench_report(argv) -> int:
+    from slam_core.io.outdir import locked
+
+    from blendslam.bench.report import write_report
+
+    a = _bench_parsers()[0].parse_args(argv)
+    if not Path(a.dir, "jobs.json").is_file():
+        raise BlendslamError(f"{a.dir}: not a bench folder (no jobs.json; made by blendslam bench SUITE --out DIR)")
+    with locked(a.dir, "bench"):
+        d = write_report(a.dir)
+    print(f"bench {d['suite']}: {d['done']} of {d['jobs']} jobs, {d['failed']} failed")
+    for name, agg in d["aggregate"].items():
+        for v, row in agg["variants"].items():
+            bits = [f"{k} {row[k]['median']:.4g} (worst {row[k]['worst']:.4g})" for k in d["metrics"][:4] if k in row]
+            print(f"  {name}/{v}: " + ", ".join(bits))
+    print(f"report: {Path(a.dir) / 'report.md'}, {Path(a.dir) / 'report.html'}")
+    if a.json:
+        print(json.dumps(d, default=float))
+    return 0
+
+
+def _bench_compare(argv) -> int:
+    from blendslam.bench.compare import compare, print_compare
+
+    a = _bench_parsers()[1].parse_args(argv)
+    res = compare(a.old, a.new)
+    print_compare(res, sys.stdout)
+    if a.json:
+        print(json.dumps(res, default=float))
+    return 1 if res["regressed"] else 0
 
 
 def _parse_sets(items):
@@ -151,14 +243,11 @@ def _parse_sets(items):
 
 
 def _run(a) -> int:
-    from slam_core.slam.driver import get_system, run_variants
-
-    sets = _parse_sets(a.set)
-    common = {"prior": a.prior, "max_frames": a.frames, "seed": a.seed}
+    from slam_core.slam.driver import get_system, make_config, run_variants
 
     spec = get_system(a.system)
-    feats = "none" if a.system == "s3po" and a.features == "auto" else a.features
-    cfg = spec.config.from_overrides({**common, "features": feats, **sets})
+    cfg = make_config(a.system, prior=a.prior, features=a.features, max_frames=a.frames, seed=a.seed,
+                      sets=_parse_sets(a.set))
     spec.variants(cfg, tuple(a.baseline or ()), tuple(a.ablate or ()))  # bad combinations fail before any work
     if a.checkpoint_every < 0:
         raise BlendslamError(f"--checkpoint-every must be >= 0, got {a.checkpoint_every}")
@@ -291,6 +380,9 @@ def _eval_traj(a) -> int:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if len(argv) >= 2 and argv[0] == "bench" and argv[1] in ("report", "compare"):
+        return _main_bench_tool(argv[1], argv[2:])
     p = build_parser()
     a = p.parse_args(argv)
     if not os.environ.get("BLENDSLAM_DEBUG"):  # a failed write's destructor (zipfile) prints no traceback
@@ -314,6 +406,8 @@ def main(argv=None) -> int:
             return _export_prior(a)
         if a.command == "eval-traj":
             return _eval_traj(a)
+        if a.command == "bench":
+            return _bench(a)
         if a.command in ("addon", "blender"):
             from blendslam.blender_cli import main as blender_main
 
@@ -334,3 +428,17 @@ def main(argv=None) -> int:
         print(f"blendslam {a.command}: error: {line}", file=sys.stderr)
         return code
     return 2
+
+
+def _main_bench_tool(tool: str, argv) -> int:
+    """``bench report`` / ``bench compare``: the same one-line errors as every command."""
+    try:
+        return _bench_report(argv) if tool == "report" else _bench_compare(argv)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as e:
+        if os.environ.get("BLENDSLAM_DEBUG"):
+            raise
+        code, line = error_line(e, None)
+        print(f"blendslam bench {tool}: error: {line}", file=sys.stderr)
+        return code

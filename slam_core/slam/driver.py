@@ -72,6 +72,16 @@ def get_system(key: str) -> SystemSpec:
     return getattr(importlib.import_module(mod), attr)
 
 
+def make_config(key: str, prior: str = "auto", features: str = "auto", max_frames: int = 0, seed: int = 0,
+                sets: dict | None = None):
+    """The system's config from the run's settings and ``--set`` overrides (``blendslam run`` and
+    ``blendslam bench`` alike); S3PO-GS has no features unless asked."""
+    spec = get_system(key)
+    feats = "none" if key == "s3po" and features == "auto" else features
+    return spec.config.from_overrides({"prior": prior, "max_frames": max_frames, "seed": seed, "features": feats,
+                                       **(sets or {})})
+
+
 #: a variant's in-progress state (the system object and the RNG states), for --resume
 CHECKPOINT_NAME = ".checkpoint.pt"
 
@@ -189,6 +199,7 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
     state = _load_checkpoint(ck_path, fp) if od.resuming else None
     bar = Progress(n, desc=f"{key}{'/' + variant.tag if variant.tag else ''}", enabled=progress,
                    initial=state["done"] if state else 0)
+    reset_peak_rss()  # each variant's own peak (the variants of a run share one process)
     t_start = time.perf_counter()
     if state is not None:
         slam, done, wall_before = state["slam"], state["done"], state["wall_s"]
@@ -213,7 +224,7 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
                         {"resolved_prior": prior_spec, **extra, "variant": variant.tag or "full", "data": str(data),
                          "sequence": sequence_fingerprint(seq)},
                         slam.timings, wall, events=slam.events)
-    summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
+    summary["peak_rss_mb"] = peak_rss_mb()
     summary["keyframes"] = sum(r.fused for r in slam.results)
     if spec.summary is not None:
         summary.update(spec.summary(slam))
@@ -223,6 +234,29 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
         summary.update(evaluate_run(out, seq, check_complete=False))
     ck_path.unlink(missing_ok=True)
     return summary
+
+
+def reset_peak_rss() -> bool:
+    """Reset this process's peak resident set (Linux >= 4.0: ``5 > /proc/self/clear_refs``), so that
+    :func:`peak_rss_mb` is the peak from here on; False where the system does not allow it."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_mb() -> float:
+    """The peak resident set since the last :func:`reset_peak_rss` (VmHWM), else the process's lifetime peak."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
 
 
 def sequence_fingerprint(seq) -> dict:
