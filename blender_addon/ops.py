@@ -296,6 +296,64 @@ class BLENDSLAM_OT_reset_colors(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _suite_arg(text: str) -> str:
+    """A built-in suite's name as typed, a suite file as an absolute path."""
+    t = text.strip()
+    if not t:
+        raise ValueError("choose a suite: smoke, indoor, outdoor or a .toml file")
+    return str(_folder(t)) if (t.endswith(".toml") or "/" in t or "\\" in t) else t
+
+
+def _open_report(path: Path) -> None:
+    if not bpy.app.background:  # headless: nothing to show it in
+        bpy.ops.wm.url_open(url=path.resolve().as_uri())
+
+
+class BLENDSLAM_OT_bench(JobOperator, bpy.types.Operator):
+    """Run a benchmark suite in the background (blendslam bench); open its HTML report when it is done"""
+
+    bl_idname = "blendslam.bench"
+    bl_label = "Run Benchmark"
+
+    def make_job(self, context):
+        s = context.scene.blendslam
+        suite = _suite_arg(s.bench_suite)
+        out = _folder(s.bench_out) or output_folder(context) / "bench" / Path(suite).stem
+        self._out = out
+        argv = [*_cli(context), "bench", suite, "--out", out, "--workers", s.bench_workers]
+        return jobs.Job(f"bench {Path(suite).stem}", [jobs.Step(argv, f"bench {Path(suite).stem}")])
+
+    def finish(self, context, job):
+        s = context.scene.blendslam
+        report = Path(self._out) / "report.html"
+        if not report.is_file():
+            raise ImportFailure(f"the suite finished but wrote no report ({report})")
+        s.bench_report = str(report)
+        if s.bench_open:
+            _open_report(report)
+        done = next((ln for ln in reversed(job.stdout) if ln.startswith("bench ") and " jobs done" in ln), "")
+        return (done.split(";")[0] if done else f"{job.title}: done") + f"; report: {report}"
+
+
+class BLENDSLAM_OT_open_report(bpy.types.Operator):
+    """Open the last benchmark's HTML report in the web browser"""
+
+    bl_idname = "blendslam.open_report"
+    bl_label = "Open Report"
+
+    @classmethod
+    def poll(cls, context):
+        return bool(context.scene.blendslam.bench_report)
+
+    def execute(self, context):
+        report = Path(context.scene.blendslam.bench_report)
+        if not report.is_file():
+            self.report({"ERROR"}, f"report not found: {report}")
+            return {"CANCELLED"}
+        _open_report(report)
+        return {"FINISHED"}
+
+
 class BLENDSLAM_OT_cancel(bpy.types.Operator):
     """Stop the running blendslam job"""
 
@@ -311,4 +369,5 @@ class BLENDSLAM_OT_cancel(bpy.types.Operator):
 
 
 classes = (BLENDSLAM_OT_generate, BLENDSLAM_OT_run_slam, BLENDSLAM_OT_import_map, BLENDSLAM_OT_import_trajectory,
-           BLENDSLAM_OT_query, BLENDSLAM_OT_classes, BLENDSLAM_OT_reset_colors, BLENDSLAM_OT_cancel)
+           BLENDSLAM_OT_query, BLENDSLAM_OT_classes, BLENDSLAM_OT_reset_colors, BLENDSLAM_OT_bench,
+           BLENDSLAM_OT_open_report, BLENDSLAM_OT_cancel)

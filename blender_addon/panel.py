@@ -56,6 +56,22 @@ BLENDSLAM_PT_import = _form_panel("BLENDSLAM_PT_import", "Import", ("run", "disp
                                    ("blendslam.import_trajectory", "CAMERA_DATA")))
 
 
+class BLENDSLAM_PT_bench(_Panel, bpy.types.Panel):
+    """Benchmark: a suite file run in the background (``blendslam bench``), then its HTML report."""
+
+    bl_label = "Benchmark"
+    bl_parent_id = "BLENDSLAM_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.blendslam
+        col = _rows(self.layout, s, "bench_suite", "bench_out", ("bench_workers", "bench_open"))
+        row = col.row(align=True)
+        row.operator("blendslam.bench", icon="SORTTIME")
+        if s.bench_report:
+            row.operator("blendslam.open_report", text="", icon="URL")
+
+
 class BLENDSLAM_PT_query(_Panel, bpy.types.Panel):
     bl_label = "Query"
     bl_parent_id = "BLENDSLAM_PT_main"
@@ -79,4 +95,5 @@ class BLENDSLAM_PT_query(_Panel, bpy.types.Panel):
                 row.label(text=str(item.count))
 
 
-classes = (BLENDSLAM_PT_main, BLENDSLAM_PT_generate, BLENDSLAM_PT_run, BLENDSLAM_PT_import, BLENDSLAM_PT_query)
+classes = (BLENDSLAM_PT_main, BLENDSLAM_PT_generate, BLENDSLAM_PT_run, BLENDSLAM_PT_import, BLENDSLAM_PT_bench,
+           BLENDSLAM_PT_query)

@@ -42,6 +42,17 @@ class BLENDSLAM_PG_settings(bpy.types.PropertyGroup):
     size: bpy.props.FloatProperty(name="Size (sigma)", default=1.5, min=0.0, max=10.0)
     scene_points: bpy.props.BoolProperty(name="Ground-truth surface", default=False,
                                          description="Also import the sequence's scene_points.ply")
+    # benchmark
+    bench_suite: bpy.props.StringProperty(name="Suite", default="smoke", subtype="FILE_PATH",
+                                          description="A built-in suite (smoke, indoor, outdoor) or a suite .toml file")
+    bench_out: bpy.props.StringProperty(name="Bench folder", subtype="DIR_PATH",
+                                        description="Results, runs and report (empty: bench/<suite> in the output "
+                                                    "folder); the same folder again resumes an interrupted suite")
+    bench_workers: bpy.props.IntProperty(name="Workers", default=1, min=1, max=256,
+                                         description="Jobs at once (local processes sharing the cores)")
+    bench_open: bpy.props.BoolProperty(name="Open the report", default=True,
+                                       description="Open report.html in the web browser when the suite is done")
+    bench_report: bpy.props.StringProperty(name="Report", description="The last benchmark's report.html")
     # query
     query: bpy.props.StringProperty(name="Query", description="Text to score every Gaussian against")
     threshold: bpy.props.FloatProperty(name="Threshold", default=0.5, min=-1.0, max=1.0)

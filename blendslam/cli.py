@@ -183,7 +183,7 @@ def _bench(a) -> int:
     if a.force and a.retry_failed:
         raise BlendslamError("--force already runs every job again; drop --retry-failed")
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # a terminated bench stops like Ctrl-C
-    run_suite(suite, a.out, workers=a.workers, ray=a.ray or None, use_ray=a.ray is not None, threads=a.threads,
+    summary = run_suite(suite, a.out, workers=a.workers, ray=a.ray or None, use_ray=a.ray is not None, threads=a.threads,
               cache=a.cache, force=a.force, retry_failed=a.retry_failed, progress=not a.quiet,
               ray_retries=a.ray_retries)
     if a.json:
@@ -193,7 +193,7 @@ def _bench(a) -> int:
         d.pop("_jobs")
         d.pop("_results")
         print(json.dumps(d, default=float))
-    return 0
+    return 1 if summary["failed"] else 0  # the suite went on past a failed job; the exit code says so
 
 
 def _bench_report(argv) -> int:

@@ -269,7 +269,8 @@ def test_install_enable_disable_and_operators_with_bad_input(addon_zip, syntheti
     assert out["disabled_at_end"]
     drawn = out["drawn"]
     assert set(drawn) == {"BLENDSLAM_PT_main", "BLENDSLAM_PT_generate", "BLENDSLAM_PT_run", "BLENDSLAM_PT_import",
-                          "BLENDSLAM_PT_query"}
+                          "BLENDSLAM_PT_bench", "BLENDSLAM_PT_query"}
+    assert {"bench_suite", "bench_out", "bench_workers", "blendslam.bench"} <= set(drawn["BLENDSLAM_PT_bench"])
     assert drawn["BLENDSLAM_PT_generate"][-1] == "blendslam.generate" and "kind" in drawn["BLENDSLAM_PT_generate"]
     assert {"system", "sequence", "prior", "features", "blendslam.run_slam"} <= set(drawn["BLENDSLAM_PT_run"])
     assert {"blendslam.import_map", "blendslam.import_trajectory"} <= set(drawn["BLENDSLAM_PT_import"])
@@ -559,3 +560,24 @@ def test_run_slam_from_the_panel_needs_no_build_tool_on_the_path(addon_zip, driv
     assert {"map", "trajectory"} <= set(out["parts"]), out
     assert {"map.ply", "trajectory.txt"} <= set(out["run_files"])
     assert p.returncode == 0
+
+
+def test_benchmark_box_runs_a_suite_and_records_its_report(addon_zip, tmp_path):
+    """The panel's Benchmark box: a one-job suite file run by ``blendslam bench`` in the add-on's
+    subprocess; the report's path is kept for the Open Report button (not opened without a window)."""
+    suite = tmp_path / "one.toml"
+    suite.write_text('name = "one"\n[[matrix]]\naxes = { kind = "indoor", seed = 3, frames = 6, resolution = "64x48", '
+                     'samples = 2, denoise = false, surface_density = 40.0 }\nsystems = [ { system = "monoem" } ]\n')
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender_user"), "HOME": str(tmp_path),
+           "BLENDSLAM_CACHE": str(tmp_path / "cache")}
+    env.pop("BLENDSLAM_PYTHON", None)
+    out = tmp_path / "bench"
+    p = subprocess.run([sys.executable, str(ROOT / "tests" / "addon_bench.py"), str(addon_zip), str(suite), str(out)],
+                       capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, p.stdout[-2000:] + p.stderr[-2000:]
+    res = json.loads(line[7:])
+    assert res["result"] == ["FINISHED"], res
+    assert res["report"] == str(out / "report.html") and (out / "report.html").is_file()
+    assert "1 of 1 jobs done" in res["status"] and res["open"] == ["FINISHED"], res
+    assert len(list((out / "results").glob("*.json"))) == 1

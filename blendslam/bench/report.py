@@ -163,7 +163,9 @@ def box_plots(jobs: list[dict], results: dict, metrics) -> list[tuple[str, str, 
     axes = axes_of(jobs)
     for name, g in groups.items():
         gjobs = [j for j in jobs if j["name"] == name]
-        for k in [m for m in BOX_METRICS if m in metrics]:
+        outdoor = any(j["sequence"].get("kind") == "outdoor" for j in gjobs)
+        drop = "ate_rmse_m" if outdoor else "ate_pct_path"  # a drive's error in % of its path, a room's in cm
+        for k in [m for m in BOX_METRICS if m in metrics and m != drop]:
             ok = [(j, results[j["id"]]) for j in gjobs if results.get(j["id"], {}).get("status") == "ok"]
             if not any(k in r["variants"].get(v, {}) for _, r in ok for v in g["variants"]):
                 continue
@@ -186,12 +188,19 @@ def box_plots(jobs: list[dict], results: dict, metrics) -> list[tuple[str, str, 
                             pos.append(xi + (vi - (nv - 1) / 2) * width)
                     if not data:
                         continue
-                    bp = ax.boxplot(data, positions=pos, widths=width * 0.85, patch_artist=True, showfliers=True,
-                                    manage_ticks=False)
-                    for b in bp["boxes"]:
-                        b.set_facecolor(colors[vi % len(colors)])
-                        b.set_alpha(0.6)
-                    ax.plot([], [], "s", color=colors[vi % len(colors)], alpha=0.6, label=v)
+                    col = colors[vi % len(colors)]
+                    boxed = [i for i, d in enumerate(data) if len(d) >= 3]  # a box needs a spread to show
+                    if boxed:
+                        bp = ax.boxplot([data[i] for i in boxed], positions=[pos[i] for i in boxed],
+                                        widths=width * 0.85, patch_artist=True, showfliers=False, manage_ticks=False,
+                                        medianprops={"color": "black"})
+                        for b in bp["boxes"]:
+                            b.set_facecolor(col)
+                            b.set_alpha(0.35)
+                    for p, d in zip(pos, data):  # every sequence as a dot
+                        ax.plot(np.full(len(d), p) + np.linspace(-0.15, 0.15, len(d)) * width, d, "o", ms=3.5,
+                                color=col, alpha=0.9)
+                    ax.plot([], [], "o", color=col, label=v)
                 ax.set_xticks(range(len(values)))
                 ax.set_xticklabels([str(v) for v in values])
                 ax.set_xlabel(ax_name)
@@ -206,14 +215,19 @@ def box_plots(jobs: list[dict], results: dict, metrics) -> list[tuple[str, str, 
 
 # -- writing ----------------------------------------------------------------------------------------
 def _agg_table(agg_sys: dict, metrics) -> tuple[list[str], list[list[str]]]:
-    """Columns and rows (one per variant): each metric as 'median [q25, q75] worst W'."""
-    cols = ["variant", "ok / jobs"] + [label(k) for k in metrics]
-    rows = []
-    for v, row in agg_sys["variants"].items():
-        okn = row["jobs"] - row["failures"] - row["missing"]
-        cells = [v, f"{okn} / {row['jobs']}" + (f" ({row['failures']} failed)" if row["failures"] else "")]
-        for k in metrics:
-            s = row.get(k)
+    """One row per metric, one column per variant: 'median [q25, q75] worst W'; the first row counts
+    the sequences that finished."""
+    variants = list(agg_sys["variants"])
+    cols = ["metric"] + variants
+    first = agg_sys["variants"][variants[0]] if variants else {"jobs": 0, "failures": 0, "missing": 0}
+    okn = first["jobs"] - first["failures"] - first["missing"]
+    jobs_cell = f"{okn} / {first['jobs']}" + (f" ({first['failures']} failed)" if first["failures"] else "") \
+        + (f" ({first['missing']} not run)" if first["missing"] else "")
+    rows = [["sequences done"] + [jobs_cell] * len(variants)]
+    for k in metrics:
+        cells = [label(k)]
+        for v in variants:
+            s = agg_sys["variants"][v].get(k)
             cells.append("n/a" if not s else f"{fmt(k, s['median'])} [{fmt(k, s['q25'])}, {fmt(k, s['q75'])}] "
                                               f"worst {fmt(k, s['worst'])}")
         rows.append(cells)
@@ -239,34 +253,48 @@ def _html_table(cols, rows, raw_cols=()) -> str:
     return "\n".join(h + ["</table>"])
 
 
-def _seq_rows(jobs, results, groups, key_metrics):
-    cols = ["job", "sequence", "trajectory"]
-    names = []
-    for name, g in groups.items():
-        for v in g["variants"]:
-            names.append((name, v))
-    cols += [f"{v}: {label(k)}" for _, v in names for k in key_metrics]
+def _seq_rows(jobs, results, variants, key_metrics):
+    """One row per job of one system entry: its label, the two thumbnails (base64), then each
+    variant's key metrics (or the job's error)."""
+    cols = ["sequence", "frame", "trajectory"] + [f"{v}: {label(k)}" for v in variants for k in key_metrics]
     rows = []
     for j in jobs:
         r = results.get(j["id"])
-        cells = [f"{j['label']} ({j['name']})"]
         th = (r or {}).get("thumbs", {})
-        cells += [th.get("sequence", ""), th.get("trajectory", "")]
-        for name, v in names:
-            for k in key_metrics:
-                if name != j["name"]:
-                    cells.append("")
-                elif r is None:
-                    cells.append("not run")
-                elif r.get("status") != "ok":
-                    cells.append("failed: " + str(r.get("error"))[:120])
-                else:
-                    cells.append(fmt(k, r["variants"].get(v, {}).get(k)))
+        cells = [j["label"], th.get("sequence", ""), th.get("trajectory", "")]
+        if r is None or r.get("status") != "ok":
+            why = "not run" if r is None else "failed: " + str(r.get("error"))[:160]
+            cells += [why] + [""] * (len(cols) - 4)
+        else:
+            cells += [fmt(k, r["variants"].get(v, {}).get(k)) for v in variants for k in key_metrics]
         rows.append(cells)
     return cols, rows
 
 
-def report_data(out) -> dict:
+def _axis_table(ax: str, per: dict, name: str, key_metrics) -> tuple[list[str], list[list[str]]]:
+    """One row per value of the axis, for one system entry: each variant's median of each key metric
+    (and its worst where the value has more than one sequence)."""
+    variants = []
+    for agg in per.values():
+        variants += [v for v in agg.get(name, {}).get("variants", {}) if v not in variants]
+    cols = [ax, "sequences"] + [f"{v}: {label(k)}" for v in variants for k in key_metrics]
+    rows = []
+    for val, agg in per.items():
+        a = agg.get(name)
+        if not a or not a["variants"]:
+            continue
+        first = next(iter(a["variants"].values()))
+        cells = [str(val), str(first["jobs"] - first["failures"] - first["missing"])]
+        for v in variants:
+            for k in key_metrics:
+                st = a["variants"].get(v, {}).get(k)
+                cells.append("n/a" if not st else fmt(k, st["median"]) if st["n"] == 1
+                             else f"{fmt(k, st['median'])} (worst {fmt(k, st['worst'])})")
+        rows.append(cells)
+    return cols, rows
+
+
+def report_data(out, complete: bool | None = None) -> dict:
     jobs_doc, jobs, results, suite_doc = load_bench(out)
     metrics = suite_doc.get("metrics", {}).get("aggregate") or list(METRICS_DEFAULT())
     agg = aggregate(jobs, results, metrics)
@@ -280,7 +308,8 @@ def report_data(out) -> dict:
         pass
     code = sorted({r.get("code", {}).get("commit", "") for r in results.values()} - {""})
     return {"suite": jobs_doc.get("suite"), "jobs": len(jobs), "done": len(results),
-            "failed": sum(r.get("status") != "ok" for r in results.values()), "complete": state.get("state") == "complete",
+            "failed": sum(r.get("status") != "ok" for r in results.values()),
+            "complete": state.get("state") == "complete" if complete is None else complete,
             "commits": code, "metrics": metrics, "aggregate": agg,
             "by_axis": breakdown(jobs, results, metrics), "_jobs": jobs, "_results": results,
             "description": suite_doc.get("description", "")}
@@ -292,12 +321,13 @@ def METRICS_DEFAULT():
     return DEFAULT_METRICS
 
 
-def write_report(out) -> dict:
-    """Write report.md (+ report_plots/) and report.html into the bench folder; returns the aggregate."""
+def write_report(out, complete: bool | None = None) -> dict:
+    """Write report.md (+ report_plots/) and report.html into the bench folder; returns the aggregate.
+    ``complete``: whether the suite has finished (default: what the folder's marker says)."""
     from slam_core.io.atomic import write_atomic, write_text_atomic
 
     out = Path(out)
-    d = report_data(out)
+    d = report_data(out, complete)
     jobs, results, metrics = d.pop("_jobs"), d.pop("_results"), d["metrics"]
     plots = box_plots(jobs, results, metrics)
     groups = _groups(jobs, results)
@@ -312,18 +342,19 @@ def write_report(out) -> dict:
           "<p>Each cell: median [inter-quartile range] and the worst case over the suite's sequences.</p>"]
     for name, a in d["aggregate"].items():
         cols, rows = _agg_table(a, metrics)
-        md += [f"## {name} ({a['system']})", "", _md_table(cols, rows), ""]
-        hp += [f"<h2>{html.escape(name)} ({html.escape(a['system'])})</h2>", _html_table(cols, rows)]
+        head_n = name if name == a["system"] else f"{name} ({a['system']})"
+        md += [f"## {head_n}", "", _md_table(cols, rows), ""]
+        hp += [f"<h2>{html.escape(head_n)}</h2>", _html_table(cols, rows)]
     for ax, per in d["by_axis"].items():
         md += [f"## By {ax}", ""]
         hp += [f"<h2>By {html.escape(ax)}</h2>"]
-        for val, agg in per.items():
-            for name, a in agg.items():
-                if not a["variants"]:
-                    continue
-                cols, rows = _agg_table(a, key)
-                md += [f"### {ax} = {val}: {name}", "", _md_table(cols, rows), ""]
-                hp += [f"<h3>{html.escape(ax)} = {html.escape(val)}: {html.escape(name)}</h3>", _html_table(cols, rows)]
+        for name, a in d["aggregate"].items():
+            gkey = [k for k in key if any(k in row for row in a["variants"].values())]
+            cols, rows = _axis_table(ax, per, name, gkey)
+            if not rows:
+                continue
+            md += [f"### {name}", "", _md_table(cols, rows), ""]
+            hp += [f"<h3>{html.escape(name)}</h3>", _html_table(cols, rows)]
     pdir = out / "report_plots"
     if plots:
         pdir.mkdir(exist_ok=True)
@@ -335,13 +366,16 @@ def write_report(out) -> dict:
             hp += [f"<figure><img alt='{html.escape(cap)}' src='data:image/png;base64,"
                    f"{base64.b64encode(png).decode()}'><figcaption>{html.escape(cap)}</figcaption></figure>"]
         hp += ["</div>"]
-    cols, rows = _seq_rows(jobs, results, groups, key)
-    md_rows = [[r[0], "", ""] + r[3:] for r in rows]
-    md += ["## Per sequence", "", "(thumbnails: report.html)", "", _md_table(cols, md_rows), ""]
+    md += ["## Per sequence", "", "(thumbnails: report.html)", ""]
+    hp += ["<h2>Per sequence</h2>", "<p>Trajectory: ground truth grey, the method aligned as evaluated red.</p>"]
     img = lambda b: f"<img src='data:image/png;base64,{b}'>" if b else ""  # noqa: E731
-    hp += ["<h2>Per sequence</h2>", "<p>Trajectory: ground truth grey, the method aligned as evaluated red.</p>",
-           _html_table(cols, [[r[0], img(r[1]), img(r[2])] + [html.escape(c) for c in r[3:]] for r in rows],
-                       raw_cols=range(len(cols)))]
+    for name, g in groups.items():
+        gkey = [k for k in key if any(k in d["aggregate"][name]["variants"][v] for v in g["variants"])]
+        cols, rows = _seq_rows([j for j in jobs if j["name"] == name], results, g["variants"], gkey)
+        md += [f"### {name}", "", _md_table([cols[0]] + cols[3:], [[r[0]] + r[3:] for r in rows]), ""]
+        hp += [f"<h3>{html.escape(name)}</h3>",
+               _html_table(cols, [[html.escape(r[0]), img(r[1]), img(r[2])] + [html.escape(c) for c in r[3:]]
+                                  for r in rows], raw_cols=range(len(cols)))]
     style = ("body{font-family:sans-serif;margin:1.5em;color:#222}table{border-collapse:collapse;margin:.5em 0 1.5em;"
              "font-size:12px}td,th{border:1px solid #ccc;padding:3px 6px;text-align:left;vertical-align:middle}"
              "th{background:#f2f2f2}figure{display:inline-block;margin:.5em}figcaption{font-size:11px;color:#555}"

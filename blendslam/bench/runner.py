@@ -130,7 +130,7 @@ def run_suite(suite: Suite, out, workers: int = 1, ray: str | None = None, use_r
         failed = sum(r.get("status") != "ok" for r in results.values())
         from blendslam.bench.report import write_report
 
-        write_report(out)
+        write_report(out, complete=len(results) == n)
         od.complete(done=len(results), jobs=n, failed=failed)
     wall = time.perf_counter() - t0
     print(f"bench {suite.name}: {len(results)} of {n} jobs done, {failed} failed, {len(todo)} run now in {wall:.0f} s; "
@@ -222,8 +222,7 @@ def _run_ray(todo: list[Job], out: Path, cache: Path, threads: int, address: str
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise BlendslamError(f"--ray {address or ''}: cannot reach a Ray cluster ({str(e).splitlines()[0]})") from None
     env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    task = ray.remote(run_job).options(num_cpus=threads, max_retries=retries, max_calls=1,
-                                       runtime_env={"env_vars": env})
+    task = ray.remote(num_cpus=threads, max_retries=retries, max_calls=1, runtime_env={"env_vars": env})(run_job)
     refs = {task.remote(j.to_dict(), str(out), str(cache), threads, "ray", str(out / "logs" / f"{j.id}.log")): j
             for j in todo}
     t_start = time.time()

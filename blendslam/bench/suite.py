@@ -189,12 +189,15 @@ def _expand_matrix(m, where: str, mname: str) -> list[Job]:
             if k in RUN_AXES:
                 continue
             if k == "resolution":
-                gen["width"], gen["height"] = parse_resolution(v)
+                try:
+                    gen["width"], gen["height"] = parse_resolution(v)
+                except BlendslamError as e:
+                    raise SuiteError(f"{where}: {e}") from None
             else:
                 gen[GEN_AXES[k]] = v
         try:
             seqcfg = GenerateConfig(**gen).resolved().to_dict()
-        except TypeError as e:
+        except (TypeError, BlendslamError) as e:
             raise SuiteError(f"{where}: {e}") from None
         for si, s in enumerate(systems):
             swhere = f"{where} system {si + 1}"
