@@ -1,5 +1,9 @@
 import sys
 
-from blendslam.cli import main
+try:  # Ctrl-C at any moment, imports included: exit code 130, never a traceback
+    from blendslam.cli import main
 
-sys.exit(main())
+    code = main()
+except KeyboardInterrupt:
+    code = 130
+sys.exit(code)

@@ -259,19 +259,21 @@ def test_a_failed_job_is_recorded_and_the_suite_goes_on(tmp_path, bench_cache):
 
 
 def test_killed_three_times_the_suite_completes_with_the_same_results(smoke_local, bench_cache, tmp_path):
-    """kill -9 of the bench (its job processes die with it) at three random moments, the same command
-    again each time; the results equal the uninterrupted run's."""
+    """kill -9, Ctrl-C and kill -9 of the bench (its job processes die or stop with it) at random
+    moments, the same command again each time; the results equal the uninterrupted run's."""
     ref, _ = smoke_local
     out = tmp_path / "killed"
     cmd = _bench_cmd("smoke", "--out", out, "--workers", 2, *SMOKE_ARGS, "--cache", bench_cache, "--quiet")
     rng = random.Random(7)
-    for k in range(3):
+    for sig in (signal.SIGKILL, signal.SIGINT, signal.SIGKILL):  # kill -9, Ctrl-C, kill -9
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(bench_cache),
                                 cwd=ROOT)
         with pytest.raises(subprocess.TimeoutExpired):  # the suite takes far longer than a kill's moment
             proc.wait(timeout=rng.uniform(3.0, 12.0))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        proc.send_signal(sig)
+        text = proc.communicate(timeout=60)[0]
+        if sig == signal.SIGINT:  # Ctrl-C: the job processes stop, the bench exits 130 without a traceback
+            assert proc.returncode == 130 and "Traceback" not in text, text[-2000:]
         _results(out)  # every result file there is whole
     p = subprocess.run(cmd, capture_output=True, text=True, env=_env(bench_cache), cwd=ROOT, timeout=900)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
