@@ -256,7 +256,9 @@ def _html_table(cols, rows, raw_cols=()) -> str:
 def _seq_rows(jobs, results, variants, key_metrics):
     """One row per job of one system entry: its label, the two thumbnails (base64), then each
     variant's key metrics (or the job's error)."""
-    cols = ["sequence", "frame", "trajectory"] + [f"{v}: {label(k)}" for v in variants for k in key_metrics]
+    pairs = [(v, k) for v in variants for k in key_metrics  # a column only where some sequence has the figure
+             if any(k in (results.get(j["id"]) or {}).get("variants", {}).get(v, {}) for j in jobs)]
+    cols = ["sequence", "frame", "trajectory"] + [f"{v}: {label(k)}" for v, k in pairs]
     rows = []
     for j in jobs:
         r = results.get(j["id"])
@@ -266,7 +268,7 @@ def _seq_rows(jobs, results, variants, key_metrics):
             why = "not run" if r is None else "failed: " + str(r.get("error"))[:160]
             cells += [why] + [""] * (len(cols) - 4)
         else:
-            cells += [fmt(k, r["variants"].get(v, {}).get(k)) for v in variants for k in key_metrics]
+            cells += [fmt(k, r["variants"].get(v, {}).get(k)) for v, k in pairs]
         rows.append(cells)
     return cols, rows
 
@@ -277,7 +279,9 @@ def _axis_table(ax: str, per: dict, name: str, key_metrics) -> tuple[list[str], 
     variants = []
     for agg in per.values():
         variants += [v for v in agg.get(name, {}).get("variants", {}) if v not in variants]
-    cols = [ax, "sequences"] + [f"{v}: {label(k)}" for v in variants for k in key_metrics]
+    pairs = [(v, k) for v in variants for k in key_metrics
+             if any(k in agg.get(name, {}).get("variants", {}).get(v, {}) for agg in per.values())]
+    cols = [ax, "sequences"] + [f"{v}: {label(k)}" for v, k in pairs]
     rows = []
     for val, agg in per.items():
         a = agg.get(name)
@@ -285,11 +289,10 @@ def _axis_table(ax: str, per: dict, name: str, key_metrics) -> tuple[list[str], 
             continue
         first = next(iter(a["variants"].values()))
         cells = [str(val), str(first["jobs"] - first["failures"] - first["missing"])]
-        for v in variants:
-            for k in key_metrics:
-                st = a["variants"].get(v, {}).get(k)
-                cells.append("n/a" if not st else fmt(k, st["median"]) if st["n"] == 1
-                             else f"{fmt(k, st['median'])} (worst {fmt(k, st['worst'])})")
+        for v, k in pairs:
+            st = a["variants"].get(v, {}).get(k)
+            cells.append("n/a" if not st else fmt(k, st["median"]) if st["n"] == 1
+                         else f"{fmt(k, st['median'])} (worst {fmt(k, st['worst'])})")
         rows.append(cells)
     return cols, rows
 
