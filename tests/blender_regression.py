@@ -15,6 +15,8 @@ Options: --baseline FILE (default tests/data/blender_regression_baseline.json), 
 monoem,s3po (default: both; one not in this checkout is reported and skipped, one in the
 baseline that fails is a regression), --work DIR (default: a temporary folder), --write-baseline
 (store what was measured, keeping the config and tolerances), --json (one JSON object last).
+With --suite SUITE --against BENCH_DIR [--bench-out DIR] [--workers N] it runs a benchmark suite
+instead and exits as ``blendslam bench compare BENCH_DIR DIR`` does (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -193,6 +195,27 @@ def measure(py: str, cfg: dict, systems: list[str], work: Path) -> tuple[dict, d
     return measured, notes
 
 
+def suite_regression(py: str, suite: str, against: str, out: Path, workers: int) -> int:
+    """A benchmark suite instead of the single-sequence baseline: ``blendslam bench SUITE`` into
+    ``out`` (the same folder again resumes), then ``blendslam bench compare AGAINST OUT``; its exit
+    code (1: a regression) is this script's."""
+    p = subprocess.run([py, "-m", "blendslam", "bench", suite, "--out", str(out), "--workers", str(workers), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT)
+    print(p.stdout, end="")
+    if p.returncode not in (0, 1):  # 1: the suite ran, with failed jobs (compare reports them)
+        print(f"blender_regression: error: bench {suite}: {p.stderr.strip().splitlines()[-1:] or p.returncode}",
+              file=sys.stderr)
+        return 2
+    c = subprocess.run([py, "-m", "blendslam", "bench", "compare", str(against), str(out)], capture_output=True,
+                       text=True, cwd=ROOT)
+    print(c.stdout, end="")
+    if c.returncode not in (0, 1):
+        print(f"blender_regression: error: bench compare: {c.stderr.strip()}", file=sys.stderr)
+        return 2
+    print("PASS" if c.returncode == 0 else "FAIL (see the compare table)")
+    return c.returncode
+
+
 def main(argv: list[str]) -> int:
     import argparse
 
@@ -203,9 +226,19 @@ def main(argv: list[str]) -> int:
     p.add_argument("--work", default=None)
     p.add_argument("--write-baseline", action="store_true")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--suite", default=None, help="a benchmark suite, compared with --against (a bench folder)")
+    p.add_argument("--against", default=None, help="the reference bench folder for --suite")
+    p.add_argument("--bench-out", default=None, help="where --suite runs (default: WORK/bench-SUITE)")
+    p.add_argument("--workers", type=int, default=1)
     a = p.parse_args(argv)
-    baseline = json.loads(Path(a.baseline).read_text())
     py = find_python(a.python)
+    if a.suite or a.against:
+        if not (a.suite and a.against):
+            print("blender_regression: error: --suite and --against go together", file=sys.stderr)
+            return 2
+        out = Path(a.bench_out or Path(a.work or tempfile.mkdtemp(prefix="blendslam_regression_")) / f"bench-{a.suite}")
+        return suite_regression(py, a.suite, a.against, out, a.workers)
+    baseline = json.loads(Path(a.baseline).read_text())
     systems = [s.strip() for s in a.systems.split(",") if s.strip()]
     tmp = None
     if a.work is None:

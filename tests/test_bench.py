@@ -243,10 +243,13 @@ def test_a_failed_job_is_recorded_and_the_suite_goes_on(tmp_path, bench_cache):
     suite = tmp_path / "tiny.toml"
     suite.write_text(TINY_SUITE)
     out = tmp_path / "b"
-    p = subprocess.run(_bench_cmd(suite, "--out", out, "--quiet"), capture_output=True, text=True, timeout=600,
-                       env=_env(bench_cache), cwd=ROOT)
+    p = subprocess.run(_bench_cmd(suite, "--out", out, "--quiet", "--workers", 2), capture_output=True, text=True,
+                       timeout=600, env=_env(bench_cache), cwd=ROOT)
     assert p.returncode == 1 and "1 failed" in p.stdout, p.stdout + p.stderr
     res = {r["job"]["name"]: r for r in _results(out).values()}
+    # both jobs need the one sequence at the same moment: one generates it, the other waits and reuses it
+    gen = sorted(r["generate_s"] for r in res.values())
+    assert gen[0] == 0.0 and gen[1] > 0.0 and res["ok"]["sequence_dir"] == res["broken"]["sequence_dir"], gen
     assert res["ok"]["status"] == "ok" and res["broken"]["status"] == "failed"
     assert "/nonexistent/prior" in res["broken"]["error"] and "\n" not in res["broken"]["error"]
     assert "FAILED: " in p.stdout and "Traceback" not in p.stdout + p.stderr
@@ -340,3 +343,22 @@ def test_smoke_on_a_local_ray_cluster_with_a_killed_worker_matches_local(smoke_l
           f"{len(got)} jobs, every per-job figure but time and memory equal to the local run's "
           f"({sum(len(_quality(r)[v]) for r in got.values() for v in r['variants'])} figures)")
     del ray
+
+
+def test_the_blender_regression_script_runs_a_suite_against_a_bench_folder(smoke_local, bench_cache, tmp_path):
+    """tests/blender_regression.py --suite SMOKE --against OLD: the bench (here already finished, so it
+    runs nothing), then bench compare; exit 0 against itself, 1 against a folder where a sequence was better."""
+    out, _ = smoke_local
+    script = [sys.executable, str(ROOT / "tests" / "blender_regression.py"), "--python", sys.executable]
+    p = subprocess.run([*script, "--suite", "smoke", "--against", str(out), "--bench-out", str(out)],
+                       capture_output=True, text=True, timeout=600, env=_env(bench_cache), cwd=ROOT)
+    assert p.returncode == 0 and "4 already done" in p.stdout and "PASS" in p.stdout, p.stdout + p.stderr
+    better = tmp_path / "better"
+    shutil.copytree(out, better)
+    rp = sorted((better / "results").glob("s3po-*.json"))[0]
+    r = json.loads(rp.read_text())
+    r["variants"]["S3PO-GS"]["psnr"] += 3.0  # the reference was 3 dB better on one drive
+    rp.write_text(json.dumps(r))
+    p = subprocess.run([*script, "--suite", "smoke", "--against", str(better), "--bench-out", str(out)],
+                       capture_output=True, text=True, timeout=600, env=_env(bench_cache), cwd=ROOT)
+    assert p.returncode == 1 and "FAIL" in p.stdout and r["job"]["label"] in p.stdout, p.stdout + p.stderr

@@ -221,6 +221,11 @@ def _run_ray(todo: list[Job], out: Path, cache: Path, threads: int, address: str
                  logging_level="ERROR")
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise BlendslamError(f"--ray {address or ''}: cannot reach a Ray cluster ({str(e).splitlines()[0]})") from None
+    biggest = max((n.get("Resources", {}).get("CPU", 0) for n in ray.nodes() if n.get("Alive")), default=0)
+    if threads > biggest:  # Ray would wait forever for a node that can take the task
+        ray.shutdown()
+        raise BlendslamError(f"--threads {threads}: no node of the Ray cluster has that many CPUs (the largest has "
+                             f"{biggest:g}); use --threads {max(1, int(biggest))}")
     env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     task = ray.remote(num_cpus=threads, max_retries=retries, max_calls=1, runtime_env={"env_vars": env})(run_job)
     refs = {task.remote(j.to_dict(), str(out), str(cache), threads, "ray", str(out / "logs" / f"{j.id}.log")): j
