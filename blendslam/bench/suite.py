@@ -86,7 +86,12 @@ class Suite:
 
 
 def builtin_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "suites"
+    """``suites/`` of the checkout, else the copy an installation puts in ``PREFIX/share/blendslam/suites``."""
+    import sys
+
+    here = Path(__file__).resolve().parents[2] / "suites"
+    installed = Path(sys.prefix) / "share" / "blendslam" / "suites"
+    return here if here.is_dir() or not installed.is_dir() else installed
 
 
 def builtin_names() -> list[str]:
