@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     from synth.cli import add_generate_arguments
 
     p = _Parser(prog="blendslam", description="Synthetic ground truth and Gaussian-map monocular SLAM for Blender.")
+    p.add_argument("--version", action=_Version, nargs=0, help="print the versions of blendslam and what it runs on")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_SubParser)
     g = sub.add_parser("generate", help="render a labelled indoor or outdoor sequence")
     add_generate_arguments(g)
@@ -104,15 +105,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("system", choices=list(SYSTEMS), help="monoem (MonoEM-GS, indoor) or s3po (S3PO-GS, outdoor)")
     r.add_argument("--data", required=True, help="sequence folder")
     r.add_argument("--out", required=True, help="run folder")
-    r.add_argument("--prior", default="auto", help="auto | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
-    r.add_argument("--features", default="auto", help="auto | labels | dinov3 | none")
+    r.add_argument("--prior", default=None, help="auto (default) | simulated:PROFILE | sensor | precomputed:DIR | mapanything ...")
+    r.add_argument("--features", default=None, help="auto (default) | labels | dinov3 | none")
+    r.add_argument("--config", default=None, metavar="FILE",
+                   help="start from a config file: a run's config.json or a JSON object of options (blendslam config "
+                        "SYSTEM lists them); --prior / --features / --frames / --seed / --set override it")
     r.add_argument("--baseline", action="append", choices=sorted({*MONOEM_BASELINES, *S3PO_BASELINES}), default=None,
                    help="also run a baseline (repeatable; monoem: naive, icp-append; s3po: naive), evaluated side by side")
     r.add_argument("--ablate", action="append", default=None,
                    choices=list(ABLATIONS),
                    help="s3po: also run the system without this component (repeatable), evaluated side by side")
-    r.add_argument("--frames", type=int, default=0, help="only the first N frames")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--frames", type=int, default=None, help="only the first N frames (default: all)")
+    r.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     r.add_argument("--force", action="store_true", help="replace a finished (or interrupted) run folder whole")
     r.add_argument("--resume", action="store_true",
@@ -122,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="save the running system's state every N frames, for --resume (default 10; 0 = never)")
     r.add_argument("--json", action="store_true")
     r.add_argument("--quiet", action="store_true")
+    o = sub.add_parser("config", help="list a SLAM system's options (for --set KEY=VALUE and --config files)")
+    o.add_argument("system", choices=list(SYSTEMS))
+    o.add_argument("--json", action="store_true", help="print the options as one JSON object, the last line")
     q = sub.add_parser("query", help="score a run's Gaussians against a text query")
     q.add_argument("--run", required=True)
     q.add_argument("text", nargs="?", default=None,
@@ -228,6 +235,49 @@ def _bench_compare(argv) -> int:
     return 1 if res["regressed"] else 0
 
 
+class _Version(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):  # computed only when asked for
+        print(_version_line())
+        parser.exit(0)
+
+
+def _version_line() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=10"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return (f"blendslam {v('blendslam')}" + (f" (commit {commit})" if commit else "")
+            + f"; Python {sys.version.split()[0]}, numpy {v('numpy')}, torch {v('torch')}, bpy {v('bpy')}")
+
+
+def _config(a) -> int:
+    from slam_core.slam.driver import get_system
+
+    spec = get_system(a.system)
+    opts = spec.config.options()
+    w = max(len(o["name"]) for o in opts)
+    print(f"{spec.title} options ({spec.config.__name__}): blendslam run {a.system} --set NAME=VALUE, or a --config file")
+    for o in opts:
+        rule = f" {o['rule']}" if o["rule"] else ""
+        print(f"  {o['name']:<{w}}  {o['type']:<5} = {json.dumps(o['default'])}{rule}"
+              + (f"   {o['note']}" if o["note"] else ""))
+    if a.json:
+        print(json.dumps({"system": a.system, "config": spec.config.__name__, "options": opts}, default=list))
+    return 0
+
+
 def _parse_sets(items):
     out = {}
     for it in items:
@@ -246,8 +296,9 @@ def _run(a) -> int:
     from slam_core.slam.driver import get_system, make_config, run_variants
 
     spec = get_system(a.system)
+    base = spec.config.overrides_from_file(a.config) if a.config else None
     cfg = make_config(a.system, prior=a.prior, features=a.features, max_frames=a.frames, seed=a.seed,
-                      sets=_parse_sets(a.set))
+                      sets=_parse_sets(a.set), base=base)
     spec.variants(cfg, tuple(a.baseline or ()), tuple(a.ablate or ()))  # bad combinations fail before any work
     if a.checkpoint_every < 0:
         raise BlendslamError(f"--checkpoint-every must be >= 0, got {a.checkpoint_every}")
@@ -408,6 +459,8 @@ def main(argv=None) -> int:
             return _eval_traj(a)
         if a.command == "bench":
             return _bench(a)
+        if a.command == "config":
+            return _config(a)
         if a.command in ("addon", "blender"):
             from blendslam.blender_cli import main as blender_main
 
@@ -421,6 +474,9 @@ def main(argv=None) -> int:
             return 0
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # the reader went away (| head): not this command's failure
+        sys.stdout = open(os.devnull, "w")
+        return 0
     except Exception as e:  # one line, never a traceback (BLENDSLAM_DEBUG=1 shows it)
         if os.environ.get("BLENDSLAM_DEBUG"):
             raise

@@ -90,6 +90,62 @@ class SLAMConfig:
         Path(path).write_text(json.dumps({"system": type(self).__name__, **self.to_dict()}, indent=2) + "\n")
 
     @classmethod
+    def options(cls) -> list[dict]:
+        """Every option (``--set KEY=VALUE``, ``blendslam config SYSTEM``): its name, type, default,
+        rule and the comment beside it in the source."""
+        import inspect
+        import re
+
+        notes = {}
+        for c in reversed(cls.__mro__):
+            try:
+                src = inspect.getsource(c)
+            except (OSError, TypeError):
+                continue
+            for line in src.splitlines():
+                m = re.match(r"\s+(\w+)\s*:\s*[^=#]+=[^#]*#\s*(.+)$", line)
+                if m:
+                    notes[m.group(1)] = m.group(2).strip()
+        positive = {n for c in cls.__mro__ for n in getattr(c, "POSITIVE", ())}
+        unit = {n for c in cls.__mro__ for n in getattr(c, "UNIT", ())}
+        choices = {k: v for c in reversed(cls.__mro__) for k, v in getattr(c, "CHOICES", {}).items()}
+        default = cls()
+        out = []
+        for f in fields(cls):
+            kind = str(f.type)
+            rule = ("one of " + ", ".join(choices[f.name]) if f.name in choices else
+                    "> 0" if f.name in positive else "in [0, 1]" if f.name in unit else
+                    ">= 0" if kind in ("int", "float") else "")
+            out.append({"name": f.name, "type": kind, "default": getattr(default, f.name), "rule": rule,
+                        "note": notes.get(f.name, "")})
+        return out
+
+    #: entries of a run's config.json that record the run, not configure it (slam_core.slam.run_folder)
+    RUN_RECORD: ClassVar[tuple] = ("system", "resolved_prior", "resolved_features", "variant", "data", "sequence",
+                                   "baseline")
+
+    @classmethod
+    def overrides_from_file(cls, path) -> dict:
+        """The options a config file sets: a run's ``config.json`` (its record entries are skipped) or
+        a JSON object of options written by hand (every key must be an option). A file made for another
+        system is refused."""
+        from slam_core.io.tum import read_json_file
+
+        d = read_json_file(Path(path), ConfigError)
+        system = d.get("system")
+        if system is not None and system != cls.__name__:
+            raise ConfigError(f"{path}: a {system} config, not a {cls.__name__} one")
+        names = {f.name for f in fields(cls)}
+        is_run_record = "resolved_prior" in d or "variant" in d
+        out = {}
+        for k, v in d.items():
+            if k in names:
+                out[k] = v
+            elif not (k == "system" or (is_run_record and k in cls.RUN_RECORD)):
+                cls.from_overrides({k: v})  # the unknown-option error, with its "did you mean"
+        return out
+
+    @classmethod
     def from_overrides(cls, overrides: dict | None = None):
         names = {f.name for f in fields(cls)}
         bad = sorted(set(overrides or {}) - names)

@@ -72,14 +72,18 @@ def get_system(key: str) -> SystemSpec:
     return getattr(importlib.import_module(mod), attr)
 
 
-def make_config(key: str, prior: str = "auto", features: str = "auto", max_frames: int = 0, seed: int = 0,
-                sets: dict | None = None):
-    """The system's config from the run's settings and ``--set`` overrides (``blendslam run`` and
-    ``blendslam bench`` alike); S3PO-GS has no features unless asked."""
+def make_config(key: str, prior: str | None = "auto", features: str | None = "auto", max_frames: int | None = 0,
+                seed: int | None = 0, sets: dict | None = None, base: dict | None = None):
+    """The system's config (``blendslam run`` and ``blendslam bench`` alike): ``base`` (the options
+    of a config file), then the run's settings that are not None, then the ``--set`` overrides;
+    S3PO-GS has no features unless asked."""
     spec = get_system(key)
-    feats = "none" if key == "s3po" and features == "auto" else features
-    return spec.config.from_overrides({"prior": prior, "max_frames": max_frames, "seed": seed, "features": feats,
-                                       **(sets or {})})
+    given = {k: v for k, v in (("prior", prior), ("features", features), ("max_frames", max_frames), ("seed", seed))
+             if v is not None}
+    merged = {**(base or {}), **given, **(sets or {})}
+    if key == "s3po" and merged.get("features", "auto") == "auto":
+        merged["features"] = "none"
+    return spec.config.from_overrides(merged)
 
 
 #: a variant's in-progress state (the system object and the RNG states), for --resume
