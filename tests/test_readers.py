@@ -36,6 +36,36 @@ def test_seven_scenes_depth_warps_to_about_a_centimetre():
     assert small.camera.cx == (320 + 0.5) / 2 - 0.5
 
 
+@needs_shared
+def test_seven_scenes_jpeg_colour_and_the_default_intrinsics(tmp_path):
+    """The real frames re-encoded as frame-*.color.jpg (as some copies of 7-Scenes ship them), without
+    camera-intrinsics.txt: detected as 7-Scenes, the dataset's published intrinsics (585, 585, 320, 240),
+    the colour within JPEG error of the PNG, depth and poses unchanged."""
+    import shutil
+
+    import cv2
+
+    src = SHARED / "rgbd-frames"
+    dst = tmp_path / "7s-jpg"
+    dst.mkdir()
+    ids = sorted(int(p.name[6:12]) for p in src.glob("frame-*.color.png"))[:10]
+    for i in ids:
+        stem = f"frame-{i:06d}"
+        img = cv2.imread(str(src / f"{stem}.color.png"))
+        assert cv2.imwrite(str(dst / f"{stem}.color.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        for kind in ("depth.png", "pose.txt"):
+            shutil.copy(src / f"{stem}.{kind}", dst / f"{stem}.{kind}")
+    seq, ref = open_sequence(dst), open_sequence(SHARED)
+    assert isinstance(seq, SevenScenesSequence) and len(seq) == 10
+    assert (seq.camera.fx, seq.camera.fy, seq.camera.cx, seq.camera.cy) == (585.0, 585.0, 320.0, 240.0)
+    a, b = seq[3], ref[3]
+    assert np.abs(a.rgb.astype(float) - b.rgb.astype(float)).mean() < 3.0
+    assert np.array_equal(a.depth, b.depth) and np.array_equal(a.T_world_cam, b.T_world_cam)
+    (dst / f"frame-{ids[0]:06d}.color.png").write_bytes((src / f"frame-{ids[0]:06d}.color.png").read_bytes())
+    with pytest.raises(DatasetError, match="two colour files"):
+        open_sequence(dst)
+
+
 def test_associate_greedy_nearest():
     a = np.array([0.0, 0.033, 0.066, 0.5])
     b = np.array([0.001, 0.030, 0.070, 0.2])

@@ -257,7 +257,8 @@ def open_sequence(root, require_complete: bool = True, resize=None, kind: str = 
                                f"{', '.join(marks)} but no meta.json (an unfinished copy?)")
         elif (root / "rgb.txt").is_file():
             kind = "tum"
-        elif any(root.glob("frame-*.color.png")) or any(root.glob("rgbd-frames/frame-*.color.png")):
+        elif any(p.suffix.lower() in (".png", ".jpg", ".jpeg") for g in ("frame-*.color.*", "rgbd-frames/frame-*.color.*")
+                 for p in root.glob(g)):
             kind = "7scenes"
         elif (root / "calib.txt").is_file():
             kind = "kitti"
@@ -268,7 +269,7 @@ def open_sequence(root, require_complete: bool = True, resize=None, kind: str = 
             folder = root / "images" if (root / "images").is_dir() else root
             if not any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.iterdir()):
                 raise DatasetError(f"{root}: not a sequence folder: expected meta.json (blendslam), rgb.txt (TUM RGB-D), "
-                                   f"frame-*.color.png (7-Scenes), calib.txt (KITTI) or images with intrinsics.json")
+                                   f"frame-*.color.png / .jpg (7-Scenes), calib.txt (KITTI) or images with intrinsics.json")
     if kind == "blendslam":
         if resize:
             raise DatasetError("resizing a generated sequence is not supported; generate it at the size you need")

@@ -2,7 +2,7 @@
 
 * ``TUMSequence``: rgb.txt / depth.txt / groundtruth.txt with timestamp association (as TUM's
   associate.py: greedy, nearest first, within ``max_dt``); depth PNG / 5000.
-* ``SevenScenesSequence``: frame-XXXXXX.color.png / .depth.png (mm; 0 and 65535 invalid) / .pose.txt
+* ``SevenScenesSequence``: frame-XXXXXX.color.png (or .color.jpg) / .depth.png (mm; 0 and 65535 invalid) / .pose.txt
   (camera-to-world 4x4), intrinsics from camera-intrinsics.txt (3x3 K) or 585 / 320 / 240.
 * ``KITTISequence``: image_2 (or image_0) folder, calib.txt (P2 / P0), optional poses file
   (12 numbers per line, camera-to-world) and times.txt.
@@ -245,16 +245,25 @@ class SevenScenesSequence(_Base):
         self.root = Path(root)
         folder = self.root / "rgbd-frames" if (self.root / "rgbd-frames").is_dir() else self.root
         self.folder = folder
-        self._ids = sorted(int(m.group(1)) for p in folder.glob("frame-*.color.png")
-                           if (m := re.match(r"frame-(\d+)\.color\.png", p.name)))
+        self._color = {}  # frame id -> its colour file: .color.png (the release) or .color.jpg (re-encoded copies)
+        for p in folder.glob("frame-*.color.*"):
+            m = re.fullmatch(r"frame-(\d+)\.color\.(png|jpg|jpeg)", p.name, re.IGNORECASE)
+            if not m:
+                continue
+            fid = int(m.group(1))
+            if fid in self._color:
+                raise DatasetError(f"{folder}: frame {fid} has two colour files ({self._color[fid].name}, {p.name}); "
+                                   f"keep one")
+            self._color[fid] = p
+        self._ids = sorted(self._color)
         if not self._ids:
-            raise DatasetError(f"{folder}: no frame-XXXXXX.color.png files")
+            raise DatasetError(f"{folder}: no frame-XXXXXX.color.png (or .color.jpg) files")
         for i in self._ids:
             for kind in ("depth.png", "pose.txt"):
                 p = folder / f"frame-{i:06d}.{kind}"
                 if not p.is_file():
                     raise DatasetError(f"{p}: missing (every colour frame needs its depth and pose)")
-        first = _read_color(folder / f"frame-{self._ids[0]:06d}.color.png")
+        first = _read_color(self._color[self._ids[0]])
         h, w = first.shape[:2]
         kfile = self.root / "camera-intrinsics.txt"
         if kfile.is_file():
@@ -297,7 +306,7 @@ class SevenScenesSequence(_Base):
     def __getitem__(self, i):
         i = self._index(i)
         fid = self._ids[i]
-        rgb = _read_color(self.folder / f"frame-{fid:06d}.color.png")
+        rgb = _read_color(self._color[fid])
         d = _read_depth_png(self.folder / f"frame-{fid:06d}.depth.png")
         if rgb.shape[:2] != (self.native_camera.height, self.native_camera.width) or d.shape != rgb.shape[:2]:
             raise DatasetError(f"{self.folder / f'frame-{fid:06d}'}: colour {rgb.shape[1]}x{rgb.shape[0]} / depth "
