@@ -96,8 +96,9 @@ def test_tum_reader(tmp_path):
     seq = open_sequence(root)
     assert isinstance(seq, TUMSequence) and len(seq) == 5
     assert abs(seq.camera.fx - 51.73) < 1e-9  # freiburg1 calibration (640x480) from the folder name, scaled
-    f = seq[3]
-    assert f.depth[0, 0] == 4.0 and f.rgb[0, 0, 0] == 60 and abs(f.T_world_cam[0, 3] - 0.3) < 1e-9
+    f = seq[3]  # undistorted (freiburg1): the centre keeps its value, a corner with no source is 0
+    assert f.depth[24, 32] == 4.0 and f.rgb[24, 32, 0] == 60 and abs(f.T_world_cam[0, 3] - 0.3) < 1e-9
+    assert f.depth[0, 0] == 0.0 and seq.distortion["undistorted"]
     (root / "rgb" / sorted(p.name for p in (root / "rgb").iterdir())[2]).unlink()
     with pytest.raises(DatasetError, match="rgb frame missing"):
         seq[2]
@@ -108,6 +109,54 @@ def test_tum_reader(tmp_path):
     (renamed / "intrinsics.json").write_text(json.dumps({"fx": -5, "fy": 50, "cx": 31.5, "cy": 23.5}))
     with pytest.raises(DatasetError, match="positive"):
         open_sequence(renamed)
+
+
+def test_tum_freiburg1_frames_are_undistorted_with_the_published_coefficients(tmp_path):
+    """A 640x480 freiburg1 folder whose frames were distorted here with the published fr1 coefficients
+    (each distorted pixel sampled from an ideal pinhole image at cv2.undistortPoints of itself): the
+    reader gives back the pinhole image (colour bilinear, depth nearest), and the raw frames with
+    undistort=False; freiburg3 (published undistorted) is left alone."""
+    import cv2
+
+    from slam_core.data.readers import TUM_DISTORTION, TUM_INTRINSICS
+
+    fx, fy, cx, cy = TUM_INTRINSICS["freiburg1"]
+    K, D = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), np.array(TUM_DISTORTION["freiburg1"])
+    v, u = np.mgrid[0:480, 0:640].astype(np.float32)
+    ideal = np.stack([127 + 100 * np.sin(u / 23.0) * np.cos(v / 31.0), 127 + 90 * np.sin((u + v) / 40.0),
+                      (u / 640 * 255)], -1).astype(np.uint8)
+    z_ideal = (5000 * (1.0 + u / 640.0 + np.where(u > 320, 0.5, 0.0))).astype(np.uint16)  # a step edge at u = 320
+    und = cv2.undistortPoints(np.stack([u.ravel(), v.ravel()], 1)[:, None], K, D, P=K)[:, 0].reshape(480, 640, 2)
+    mx, my = und[..., 0].astype(np.float32), und[..., 1].astype(np.float32)
+    dist_rgb = cv2.remap(ideal, mx, my, cv2.INTER_LINEAR)
+    dist_z = cv2.remap(z_ideal, mx, my, cv2.INTER_NEAREST)
+    results = {}
+    for name in ("freiburg1", "freiburg3"):
+        root = tmp_path / f"rgbd_dataset_{name}_desk"
+        (root / "rgb").mkdir(parents=True)
+        (root / "depth").mkdir()
+        write_png(root / "rgb" / "1.000000.png", dist_rgb)
+        write_png(root / "depth" / "1.000000.png", dist_z)
+        (root / "rgb.txt").write_text("1.000000 rgb/1.000000.png\n")
+        (root / "depth.txt").write_text("1.000000 depth/1.000000.png\n")
+        results[name] = root
+    seq = open_sequence(results["freiburg1"])
+    f = seq[0]
+    inner = (slice(60, 420), slice(80, 560))
+    err = np.abs(f.rgb[inner].astype(float) - ideal[inner].astype(float))
+    raw_err = np.abs(dist_rgb[inner].astype(float) - ideal[inner].astype(float))
+    assert err.mean() < 2.0 and raw_err.mean() > 10 * err.mean(), (err.mean(), raw_err.mean())
+    zi = z_ideal[inner].astype(np.float32) / 5000.0
+    near = np.abs(f.depth[inner] - zi) < 0.01
+    assert near.mean() > 0.97  # nearest-neighbour twice: exact but for pixels beside the step and rounding
+    step = f.depth[inner][:, 230:250]  # around the step (u 310-330): 1.48-1.52 m left of it, 1.98-2.02 m right
+    assert np.all((np.abs(step - 1.5) < 0.04) | (np.abs(step - 2.0) < 0.04)), "a depth mixed across the edge"
+    assert seq.distortion == {"model": "opencv k1 k2 p1 p2 k3", "coeffs": list(TUM_DISTORTION["freiburg1"]),
+                              "source": "published freiburg1 calibration", "undistorted": True}
+    raw = TUMSequence(results["freiburg1"], undistort=False)
+    assert np.array_equal(raw[0].rgb, dist_rgb) and raw.distortion["undistorted"] is False
+    fr3 = open_sequence(results["freiburg3"])
+    assert fr3.distortion is None and np.array_equal(fr3[0].rgb, dist_rgb)
 
 
 def test_kitti_and_image_folder(tmp_path):

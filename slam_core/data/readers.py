@@ -31,6 +31,12 @@ TUM_INTRINSICS = {  # published calibrations of the TUM RGB-D cameras (colour, R
     "freiburg2": (520.9, 521.0, 325.1, 249.7),
     "freiburg3": (535.4, 539.2, 320.1, 247.6),
 }
+#: their published radial-tangential distortion (OpenCV order k1, k2, p1, p2, k3) of the colour camera;
+#: freiburg3's images are already undistorted
+TUM_DISTORTION = {
+    "freiburg1": (0.2624, -0.9531, -0.0054, 0.0026, 1.1633),
+    "freiburg2": (0.2312, -0.7849, -0.0033, -0.0001, 0.9172),
+}
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
@@ -172,8 +178,40 @@ def _intrinsics_file(root: Path, width: int, height: int) -> PinholeCamera | Non
     return None
 
 
+class _Undistorter:
+    """One remap for a camera's radial-tangential distortion: the frame as the pinhole ``K`` would
+    see it; colour bilinear, depth nearest (never a depth mixed across an edge); a pixel with no source
+    is black / invalid depth (0)."""
+
+    def __init__(self, cam: PinholeCamera, coeffs):
+        import cv2
+
+        K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
+        self.coeffs = tuple(float(c) for c in coeffs)
+        self.mx, self.my = cv2.initUndistortRectifyMap(K, np.array(self.coeffs), None, K, (cam.width, cam.height),
+                                                       cv2.CV_32FC1)
+
+    def color(self, rgb):
+        import cv2
+
+        return cv2.remap(rgb, self.mx, self.my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def depth(self, d):
+        import cv2
+
+        return cv2.remap(d, self.mx, self.my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
 class TUMSequence(_Base):
-    def __init__(self, root, resize=None, max_dt: float = 0.02, camera: PinholeCamera | None = None):
+    """TUM RGB-D. Without an intrinsics file the camera is the published calibration of the folder
+    name's freiburg1/2/3 and, for freiburg1 and 2, every frame is undistorted with the published
+    coefficients (``self.distortion`` records them; ``undistort=False`` keeps the raw frames)."""
+
+    distortion = None  # {"model", "coeffs", "source", "undistorted"} where a published distortion applies
+    _undistort = None
+
+    def __init__(self, root, resize=None, max_dt: float = 0.02, camera: PinholeCamera | None = None,
+                 undistort: bool = True):
         self.root = Path(root)
         rgb = _read_list(self.root / "rgb.txt")
         depth = _read_list(self.root / "depth.txt") if (self.root / "depth.txt").is_file() else []
@@ -190,12 +228,18 @@ class TUMSequence(_Base):
         h, w = first.shape[:2]
         cam = camera or _intrinsics_file(self.root, w, h)
         if cam is None:
-            key = next((k for k in TUM_INTRINSICS if k in str(self.root)), None)
+            # the innermost folder name that says freiburg1/2/3 (not any part of the path: a parent may say it too)
+            key = next((k for part in reversed(self.root.resolve().parts) for k in TUM_INTRINSICS if k in part), None)
             if key is None:
                 raise DatasetError(f"{self.root}: no intrinsics (add intrinsics.json, or a freiburg1/2/3 folder name)")
             cam = PinholeCamera(640, 480, *TUM_INTRINSICS[key])  # calibrated at 640x480
             if (w, h) != (640, 480):
                 cam = cam.resized(w, h)
+            if key in TUM_DISTORTION:
+                self.distortion = {"model": "opencv k1 k2 p1 p2 k3", "coeffs": list(TUM_DISTORTION[key]),
+                                   "source": f"published {key} calibration", "undistorted": bool(undistort)}
+                if undistort:
+                    self._undistort = _Undistorter(cam, TUM_DISTORTION[key])
         super().__init__(cam, resize)
         self._poses = [None] * len(rgb)
         gt = self.root / "groundtruth.txt"
@@ -235,6 +279,9 @@ class TUMSequence(_Base):
                 raise DatasetError(f"{self.root / self._depth[i]}: size {d.shape[1]}x{d.shape[0]} differs from its "
                                    f"rgb frame {rgb.shape[1]}x{rgb.shape[0]}")
             depth = d.astype(np.float32) / 5000.0  # 0 = invalid
+        if self._undistort is not None:
+            rgb = self._undistort.color(rgb)
+            depth = None if depth is None else self._undistort.depth(depth)
         return self._finish(Frame(i, float(self._rgb_t[i]), rgb, self.native_camera, depth, self._poses[i]))
 
 
