@@ -250,14 +250,9 @@ def _version_line() -> str:
         except PackageNotFoundError:
             return "not installed"
 
-    import subprocess
+    from blendslam.bench.jobs import git_commit
 
-    root = Path(__file__).resolve().parents[1]
-    try:
-        commit = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=10"],
-                                capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        commit = ""
+    commit = git_commit()
     return (f"blendslam {v('blendslam')}" + (f" (commit {commit})" if commit else "")
             + f"; Python {sys.version.split()[0]}, numpy {v('numpy')}, torch {v('torch')}, bpy {v('bpy')}")
 

@@ -49,15 +49,6 @@ def set_parent_death_signal() -> None:
 
 
 # -- versions ---------------------------------------------------------------------------------------
-def _tree_hash(root: Path, patterns=("*.py",)) -> str:
-    h = hashlib.sha256()
-    for pat in patterns:
-        for p in sorted(root.rglob(pat)):
-            h.update(str(p.relative_to(root)).encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
-
-
 def generator_version() -> str:
     """What a cached sequence is keyed by besides its config: synth's version, a hash of its sources
     and the bpy version (a generator change never reuses an old render)."""
@@ -69,7 +60,9 @@ def generator_version() -> str:
         bpy_v = version("bpy")
     except Exception:
         bpy_v = "?"
-    return f"{synth.__version__}+{_tree_hash(Path(synth.__file__).parent)[:12]}+bpy{bpy_v}"
+    from slam_core.slam.driver import source_hash
+
+    return f"{synth.__version__}+{source_hash(Path(synth.__file__).parent)[:12]}+bpy{bpy_v}"
 
 
 def code_versions() -> dict:
@@ -77,14 +70,17 @@ def code_versions() -> dict:
     git commit where there is one."""
     from slam_core.slam.driver import _code_version
 
+    return {"slam_core": _code_version()[:16], "generator": generator_version(), "commit": git_commit()}
+
+
+def git_commit() -> str:
+    """``git describe`` of the checkout blendslam runs from ("" outside one)."""
     root = Path(__file__).resolve().parents[2]
-    commit = ""
     try:
-        commit = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=10"],
-                                capture_output=True, text=True, timeout=10).stdout.strip()
+        return subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=10"],
+                              capture_output=True, text=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        pass
-    return {"slam_core": _code_version()[:16], "generator": generator_version(), "commit": commit}
+        return ""
 
 
 # -- the sequence cache -----------------------------------------------------------------------------

@@ -299,7 +299,9 @@ def _axis_table(ax: str, per: dict, name: str, key_metrics) -> tuple[list[str], 
 
 def report_data(out, complete: bool | None = None) -> dict:
     jobs_doc, jobs, results, suite_doc = load_bench(out)
-    metrics = suite_doc.get("metrics", {}).get("aggregate") or list(METRICS_DEFAULT())
+    from blendslam.bench.suite import DEFAULT_METRICS
+
+    metrics = suite_doc.get("metrics", {}).get("aggregate") or list(DEFAULT_METRICS)
     agg = aggregate(jobs, results, metrics)
     metrics = _present(metrics, agg)
     state = {}
@@ -316,12 +318,6 @@ def report_data(out, complete: bool | None = None) -> dict:
             "commits": code, "metrics": metrics, "aggregate": agg,
             "by_axis": breakdown(jobs, results, metrics), "_jobs": jobs, "_results": results,
             "description": suite_doc.get("description", "")}
-
-
-def METRICS_DEFAULT():
-    from blendslam.bench.suite import DEFAULT_METRICS
-
-    return DEFAULT_METRICS
 
 
 def write_report(out, complete: bool | None = None) -> dict:

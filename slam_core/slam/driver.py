@@ -142,11 +142,15 @@ def _load_checkpoint(path: Path, fingerprint: dict):
 def _code_version() -> str:
     """SHA-256 of slam_core's Python sources and the rasterizer's C++: a checkpoint is a pickle of live
     objects, so one made by other code is never resumed (the variant restarts instead)."""
+    return source_hash(Path(__file__).resolve().parents[1], ("*.py", "*.cpp"))
+
+
+def source_hash(root: Path, patterns=("*.py",)) -> str:
+    """SHA-256 over the paths and bytes of the files below ``root`` matching ``patterns``."""
     import hashlib
 
-    root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    for p in sorted([*root.rglob("*.py"), *root.rglob("*.cpp")]):
+    for p in sorted(p for pat in patterns for p in Path(root).rglob(pat)):
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
     return h.hexdigest()
