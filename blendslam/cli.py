@@ -96,6 +96,24 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--seed", type=int, default=0)
     x.add_argument("--force", action="store_true", help="replace a finished prior folder whole")
     x.add_argument("--quiet", action="store_true")
+    xp = sub.add_parser("export", help="a sequence or a run as nerfstudio / COLMAP / KITTI / TUM (docs/formats.md)",
+                        description="Write a sequence (its ground-truth poses) or a run folder (its estimated poses, "
+                                    "its frames and its map's points) in another tool's layout.")
+    xp.add_argument("src", help="a sequence folder or a run folder")
+    xp.add_argument("--format", required=True, choices=["nerfstudio", "colmap", "kitti", "tum"])
+    xp.add_argument("--out", required=True, help="output folder")
+    xp.add_argument("--data", default=None, help="a run's sequence (default: the one its config.json names)")
+    xp.add_argument("--align", default="none", choices=["none", "se3", "sim3"],
+                    help="a run: move its poses and map into the ground-truth world first (sim3 also writes depth)")
+    xp.add_argument("--every", type=_int_at_least(1), default=1, help="every N-th frame (default 1)")
+    xp.add_argument("--max-points", type=_int_at_least(0), default=200_000,
+                    help="points in points.ply / points3D.txt, a random subset (default 200000; 0 = all)")
+    xp.add_argument("--tracks", action="store_true",
+                    help="colmap: each point's observations (a depth test per image; needs metric depth)")
+    xp.add_argument("--kitti-sequence", default="00", help="kitti: the sequence name (default 00)")
+    xp.add_argument("--force", action="store_true", help="replace a finished export folder whole")
+    xp.add_argument("--quiet", action="store_true")
+    xp.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     v = sub.add_parser("eval", help="evaluate a run folder against its sequence (writes metrics.json and plots)")
     v.add_argument("--run", required=True, help="run folder (docs/run-format.md)")
     v.add_argument("--data", required=True, help="the sequence the run was made on")
@@ -390,6 +408,25 @@ def _eval_run(a) -> int:
     return 0
 
 
+def _export(a) -> int:
+    from slam_core.io.export import export
+
+    if a.kitti_sequence and not a.kitti_sequence.replace("_", "").isalnum():
+        raise BlendslamError(f"--kitti-sequence {a.kitti_sequence!r}: letters, digits and '_' only")
+    res = export(a.src, a.format, a.out, data=a.data, align=a.align, every=a.every, max_points=a.max_points,
+                 tracks=a.tracks, kitti_name=a.kitti_sequence, force=a.force, progress=not a.quiet)
+    print(f"exported {res['frames']} frames of {a.src} as {a.format} to {a.out} (poses: {res['poses']}"
+          f"{', %d points' % res['points'] if res['points'] else ''}"
+          f"{', %d depth frames' % res['depth_frames'] if res.get('depth_frames') else ''})")
+    for n in res["notes"]:
+        print(f"  note: {n}")
+    if res.get("depth_clipped_px"):
+        print(f"  note: {res['depth_clipped_px']} depth pixels beyond the format's 16-bit range written as invalid (0)")
+    if a.json:
+        print(json.dumps(res))
+    return 0
+
+
 def _export_prior(a) -> int:
     from slam_core.data import open_sequence
     from slam_core.priors import make_prior
@@ -448,6 +485,8 @@ def main(argv=None) -> int:
             return _query(a)
         if a.command == "eval":
             return _eval_run(a)
+        if a.command == "export":
+            return _export(a)
         if a.command == "export-prior":
             return _export_prior(a)
         if a.command == "eval-traj":

@@ -262,6 +262,18 @@ def open_sequence(root, require_complete: bool = True, resize=None, kind: str = 
             kind = "7scenes"
         elif (root / "calib.txt").is_file():
             kind = "kitti"
+        elif (root / "traj.txt").is_file() and any((root / "results").glob("frame*.jpg")):
+            kind = "replica"
+        elif all((root / d).is_dir() for d in ("color", "depth", "pose")):
+            kind = "scannet"
+        elif (root / "mav0" / "cam0" / "data.csv").is_file() or (
+                (root / "cam0" / "data.csv").is_file() and (root / "cam0" / "sensor.yaml").is_file()):
+            kind = "euroc"
+        elif (root / "transforms.json").is_file():
+            kind = "nerfstudio"
+        elif any((d / f).is_file() for d in (root / "sparse" / "0", root / "sparse", root)
+                 for f in ("cameras.txt", "cameras.bin")):
+            kind = "colmap"
         else:
             kind = "folder"
             from slam_core.data.readers import IMAGE_SUFFIXES
@@ -269,13 +281,19 @@ def open_sequence(root, require_complete: bool = True, resize=None, kind: str = 
             folder = root / "images" if (root / "images").is_dir() else root
             if not any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.iterdir()):
                 raise DatasetError(f"{root}: not a sequence folder: expected meta.json (blendslam), rgb.txt (TUM RGB-D), "
-                                   f"frame-*.color.png / .jpg (7-Scenes), calib.txt (KITTI) or images with intrinsics.json")
+                                   f"frame-*.color.png / .jpg (7-Scenes), calib.txt (KITTI), results/ + traj.txt (Replica), "
+                                   f"color/ depth/ pose/ (ScanNet), mav0/cam0/data.csv (EuRoC), transforms.json "
+                                   f"(nerfstudio), sparse/0 (COLMAP) or images with intrinsics.json")
     if kind == "blendslam":
         if resize:
             raise DatasetError("resizing a generated sequence is not supported; generate it at the size you need")
         return BlendslamSequence(root, require_complete=require_complete)
+    from slam_core.data import interchange as X
+
     readers = {"tum": R.TUMSequence, "7scenes": R.SevenScenesSequence, "kitti": R.KITTISequence,
-               "folder": R.ImageFolderSequence}
+               "replica": R.ReplicaSequence, "scannet": R.ScanNetSequence, "euroc": R.EuRoCSequence,
+               "nerfstudio": X.NerfstudioSequence, "colmap": X.ColmapSequence, "folder": R.ImageFolderSequence}
     if kind not in readers:
-        raise DatasetError(f"unknown dataset kind {kind!r} (blendslam, tum, 7scenes, kitti, folder)")
+        raise DatasetError(f"unknown dataset kind {kind!r} (blendslam, tum, 7scenes, kitti, replica, scannet, euroc, "
+                           f"nerfstudio, colmap, folder)")
     return readers[kind](root, resize=resize)

@@ -5,9 +5,19 @@
 * ``SevenScenesSequence``: frame-XXXXXX.color.png (or .color.jpg) / .depth.png (mm; 0 and 65535 invalid) / .pose.txt
   (camera-to-world 4x4), intrinsics from camera-intrinsics.txt (3x3 K) or 585 / 320 / 240.
 * ``KITTISequence``: image_2 (or image_0) folder, calib.txt (P2 / P0), optional poses file
-  (12 numbers per line, camera-to-world) and times.txt.
+  (12 numbers per line, camera-to-world: poses.txt beside them, or the odometry layout's
+  ``sequences/NN`` with ``poses/NN.txt``) and times.txt.
 * ``ImageFolderSequence``: a folder of images plus intrinsics.json (or intrinsics.txt: fx fy cx cy);
   no ground truth: what a user's own video becomes.
+* ``ReplicaSequence``: NICE-SLAM's Replica renders: results/frame*.jpg / depth*.png (uint16 / scale,
+  6553.5 by default), traj.txt (a row-major 4x4 camera-to-world per line), cam_params.json in the scene
+  folder or its parent (else the replica.yaml defaults); no timestamps in the format: frame id / fps.
+* ``ScanNetSequence``: SensReader's export: color/N.jpg, depth/N.png (mm), pose/N.txt (4x4; all -inf =
+  no ground truth for that frame), intrinsic/intrinsic_{color,depth}.txt; frames at the depth's size with
+  the depth intrinsics (colour resized), numeric order of N, timestamps N / 30.
+* ``EuRoCSequence``: the ASL folder format (mav0/cam0/data.csv, data/<ns>.png, sensor.yaml); frames
+  undistorted (radial-tangential); the body ground truth of state_groundtruth_estimate0 interpolated to
+  the image times (slerp) and composed with T_BS.
 
 Every reader can resize (``resize=(W, H)``) with K kept exact (``PinholeCamera.resized``).
 """
@@ -363,6 +373,23 @@ class SevenScenesSequence(_Base):
         return self._finish(Frame(i, fid / self.FPS, rgb, self.native_camera, depth, self._pose(i)))
 
 
+def _number_rows(path: Path, n: int, what: str):
+    """(line number, [n] float64) of each non-comment line of a text file of ``n`` finite numbers per line."""
+    for k, line in enumerate(_text(path).splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if len(parts) != n:
+            raise DatasetError(f"{path}:{k}: {what} need {n} numbers per line, found {len(parts)}")
+        try:
+            v = np.array([float(x) for x in parts])
+        except ValueError:
+            raise DatasetError(f"{path}:{k}: not a number in {line.strip()[:80]!r}") from None
+        if not np.all(np.isfinite(v)):
+            raise DatasetError(f"{path}:{k}: non-finite value")
+        yield k, v
+
+
 def read_kitti_poses(path) -> np.ndarray:
     """KITTI poses: 12 numbers per line (the top 3x4 of camera-to-world), every value finite and the
     3x3 block a rotation (orthonormal within 1e-2, determinant +1)."""
@@ -370,18 +397,7 @@ def read_kitti_poses(path) -> np.ndarray:
     if not path.is_file():
         raise DatasetError(f"{path}: KITTI poses file not found")
     rows = []
-    for k, line in enumerate(_text(path).splitlines(), 1):
-        parts = line.split()
-        if not parts or parts[0].startswith("#"):
-            continue
-        if len(parts) != 12:
-            raise DatasetError(f"{path}:{k}: KITTI poses need 12 numbers per line, found {len(parts)}")
-        try:
-            v = np.array([float(x) for x in parts])
-        except ValueError:
-            raise DatasetError(f"{path}:{k}: not a number in {line[:80]!r}") from None
-        if not np.all(np.isfinite(v)):
-            raise DatasetError(f"{path}:{k}: non-finite value")
+    for k, v in _number_rows(path, 12, "KITTI poses"):
         _check_rotation(v.reshape(3, 4)[:, :3], f"{path}:{k}")
         rows.append(v)
     T = np.tile(np.eye(4), (len(rows), 1, 1))
@@ -431,7 +447,9 @@ class KITTISequence(_Base):
             self._t = np.arange(len(self._images)) / 10.0
         if len(self._t) != len(self._images):
             raise DatasetError(f"{times}: {len(self._t)} times for {len(self._images)} images")
-        pose_file = Path(poses) if poses else next((p for p in (self.root / "poses.txt",) if p.is_file()), None)
+        # poses.txt beside the images, or the odometry benchmark's layout: sequences/NN/ with poses/NN.txt
+        odometry = self.root.parent.parent / "poses" / f"{self.root.name}.txt"
+        pose_file = Path(poses) if poses else next((p for p in (self.root / "poses.txt", odometry) if p.is_file()), None)
         self._poses = read_kitti_poses(pose_file) if pose_file else None
         if self._poses is not None and len(self._poses) != len(self._images):
             raise DatasetError(f"{pose_file}: {len(self._poses)} poses for {len(self._images)} images")
@@ -489,3 +507,539 @@ class ImageFolderSequence(_Base):
         if img.shape[:2] != (self.native_camera.height, self.native_camera.width):
             raise DatasetError(f"{self._images[i]}: size {img.shape[1]}x{img.shape[0]} differs from the first image")
         return self._finish(Frame(i, i / self.fps, img, self.native_camera))
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def _matrix_file(path: Path, what: str) -> np.ndarray:
+    """A 4x4 matrix written as whitespace-separated numbers (4 lines of 4, or 16 on one line); the
+    values may be non-finite (the caller decides what that means)."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing ({what})")
+    vals = []
+    for k, line in enumerate(_text(path).splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        try:
+            vals.extend(float(x) for x in parts)
+        except ValueError:
+            raise DatasetError(f"{path}:{k}: not a number in {line.strip()[:80]!r} ({what})") from None
+    if len(vals) != 16:
+        raise DatasetError(f"{path}: {what} must be a 4x4 matrix (16 numbers), found {len(vals)}")
+    return np.array(vals).reshape(4, 4)
+
+
+def _check_pose(T: np.ndarray, where: str) -> None:
+    """A finite camera-to-world 4x4: rotation block, bottom row 0 0 0 1."""
+    if not np.all(np.isfinite(T)):
+        raise DatasetError(f"{where}: non-finite pose")
+    _check_rotation(T[:3, :3], where)
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6:
+        raise DatasetError(f"{where}: the pose's bottom row is {T[3].tolist()}, not [0, 0, 0, 1]")
+
+
+def _camera(where, *args) -> PinholeCamera:
+    try:
+        return PinholeCamera(*args)
+    except FormatError as e:
+        raise DatasetError(f"{where}: {e}") from None
+
+
+# ------------------------------------------------------------------------------------------------ Replica
+
+REPLICA_DEFAULTS = {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5, "scale": 6553.5}
+"""NICE-SLAM's configs/Replica/replica.yaml (the renders of every Replica scene in that release)."""
+
+
+class ReplicaSequence(_Base):
+    """Replica as NICE-SLAM / iMAP render it (and MonoGS, SplaTAM, MonoEM-GS read it): a scene folder
+    with ``results/frame000000.jpg`` + ``results/depth000000.png`` (uint16, metres = value / scale) and
+    ``traj.txt`` (line i: the row-major 4x4 camera-to-world of frame i, OpenCV camera axes).
+
+    Intrinsics and the depth scale come from ``cam_params.json`` (``{"camera": {w, h, fx, fy, cx, cy,
+    scale}}``) in the scene folder, else in its parent (where NICE-SLAM's Replica.zip puts it), else the
+    replica.yaml defaults (1200x680, f 600, c (599.5, 339.5), scale 6553.5): then the images must be
+    1200x680. ``self.intrinsics_source`` says which. The format has no timestamps: frame id / ``fps``.
+    Frames must be numbered 0..N-1, each with its depth, and traj.txt must have exactly N poses."""
+
+    def __init__(self, root, resize=None, fps: float = 30.0):
+        self.root = Path(root)
+        res = self.root / "results"
+        if not res.is_dir():
+            raise DatasetError(f"{res}: missing (a Replica scene has results/frame*.jpg and depth*.png)")
+        color = {}
+        for p in res.glob("frame*"):
+            m = re.fullmatch(r"frame(\d+)\.(jpg|jpeg|png)", p.name, re.IGNORECASE)
+            if m:
+                fid = int(m.group(1))
+                if fid in color:
+                    raise DatasetError(f"{res}: frame {fid} has two colour files ({color[fid].name}, {p.name})")
+                color[fid] = p
+        if not color:
+            raise DatasetError(f"{res}: no frame*.jpg files")
+        ids = sorted(color)
+        for n, fid in enumerate(ids):
+            if fid != n:
+                raise DatasetError(f"{res / f'frame{n:06d}.jpg'}: missing (frames must be numbered 0..N-1, one per "
+                                   f"traj.txt line; found frame {fid} instead)")
+        self._color = [color[i] for i in ids]
+        self._depth = []
+        for i in ids:
+            d = res / f"depth{i:06d}.png"
+            if not d.is_file():
+                raise DatasetError(f"{d}: missing (every colour frame needs its depth)")
+            self._depth.append(d)
+        extra = sorted(p.name for p in res.glob("depth*.png")
+                       if (m := re.fullmatch(r"depth(\d+)\.png", p.name)) and int(m.group(1)) not in color)
+        if extra:
+            raise DatasetError(f"{res / extra[0]}: a depth frame with no colour frame ({len(extra)} such)")
+        self._poses = self._read_traj(self.root / "traj.txt")
+        if len(self._poses) != len(ids):
+            raise DatasetError(f"{self.root / 'traj.txt'}: {len(self._poses)} poses for {len(ids)} frames")
+        first = _read_color(self._color[0])
+        h, w = first.shape[:2]
+        cam, self.depth_scale, self.intrinsics_source = self._intrinsics(w, h)
+        super().__init__(cam, resize)
+        self.fps = float(fps)
+        self.name = self.root.name
+
+    @staticmethod
+    def _read_traj(path: Path) -> np.ndarray:
+        if not path.is_file():
+            raise DatasetError(f"{path}: missing (one 4x4 camera-to-world per line)")
+        rows = []
+        for k, v in _number_rows(path, 16, "poses (row-major 4x4)"):
+            T = v.reshape(4, 4)
+            _check_pose(T, f"{path}:{k}")
+            rows.append(T)
+        return np.array(rows).reshape(-1, 4, 4)
+
+    def _intrinsics(self, w: int, h: int):
+        for j in (self.root / "cam_params.json", self.root.parent / "cam_params.json"):
+            if j.is_file():
+                break
+        else:
+            d = REPLICA_DEFAULTS
+            if (w, h) != (d["w"], d["h"]):
+                raise DatasetError(f"{self._color[0]}: images are {w}x{h} and there is no cam_params.json (in "
+                                   f"{self.root} or its parent) for them; the Replica defaults are for 1200x680")
+            return PinholeCamera(w, h, d["fx"], d["fy"], d["cx"], d["cy"]), d["scale"], "NICE-SLAM replica.yaml defaults"
+        from slam_core.io.tum import read_json_file
+
+        c = read_json_file(j, DatasetError).get("camera")
+        if not isinstance(c, dict):
+            raise DatasetError(f"{j}: expected {{\"camera\": {{\"w\", \"h\", \"fx\", \"fy\", \"cx\", \"cy\", \"scale\"}}}}")
+        if "scale" in c and "png_depth_scale" in c and c["scale"] != c["png_depth_scale"]:
+            raise DatasetError(f"{j}: 'scale' {c['scale']!r} and 'png_depth_scale' {c['png_depth_scale']!r} disagree")
+        scale = c.get("scale", c.get("png_depth_scale", REPLICA_DEFAULTS["scale"]))
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+            raise DatasetError(f"{j}: the depth scale must be a positive number, got {scale!r}")
+        for k in ("w", "h", "fx", "fy", "cx", "cy"):
+            v = c.get(k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise DatasetError(f"{j}: camera {k!r} must be a finite number, got {v!r}")
+            if k in ("w", "h") and v != int(v):
+                raise DatasetError(f"{j}: camera {k!r} must be a whole number of pixels, got {v!r}")
+        cam = _camera(j, int(c["w"]), int(c["h"]), float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]))
+        if (cam.width, cam.height) != (w, h):
+            raise DatasetError(f"{j}: intrinsics are for {cam.width}x{cam.height}, images are {w}x{h}")
+        return cam, float(scale), str(j)
+
+    def __len__(self):
+        return len(self._color)
+
+    @property
+    def has_groundtruth(self):
+        return True
+
+    def timestamps(self):
+        return np.arange(len(self)) / self.fps
+
+    def groundtruth_poses(self):
+        return self._poses.copy()
+
+    def __getitem__(self, i):
+        i = self._index(i)
+        rgb = _read_color(self._color[i])
+        cam = self.native_camera
+        if rgb.shape[:2] != (cam.height, cam.width):
+            raise DatasetError(f"{self._color[i]}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the sequence's "
+                               f"{cam.width}x{cam.height}")
+        d = _read_depth_png(self._depth[i])
+        if d.shape != rgb.shape[:2]:
+            raise DatasetError(f"{self._depth[i]}: size {d.shape[1]}x{d.shape[0]} differs from its colour frame "
+                               f"{rgb.shape[1]}x{rgb.shape[0]}")
+        depth = (d / self.depth_scale).astype(np.float32)  # 0 stays 0 (invalid)
+        return self._finish(Frame(i, i / self.fps, rgb, cam, depth, self._poses[i].copy()))
+
+
+# ------------------------------------------------------------------------------------------------ ScanNet
+
+class ScanNetSequence(_Base):
+    """ScanNet frames as SensReader's ``reader.py --export_color_images --export_depth_images
+    --export_poses --export_intrinsics`` writes them: ``color/N.jpg``, ``depth/N.png`` (uint16 mm, 0
+    invalid), ``pose/N.txt`` (4x4 camera-to-world), ``intrinsic/intrinsic_color.txt`` and
+    ``intrinsic_depth.txt`` (4x4). N is sorted as a number; the timestamp is N / 30 (the format has none).
+
+    ScanNet's colour (1296x968) is bigger than its depth (640x480): frames are delivered at the depth's
+    size with the depth intrinsics and the colour resized (INTER_AREA), as NICE-SLAM / MonoGS do. Where
+    colour and depth already have one size the colour intrinsics are used. A pose that is all -inf (or
+    otherwise all non-finite: ScanNet's frames where tracking failed) is no ground truth: T_world_cam None
+    and NaN in ``groundtruth_poses``; ``self.invalid_pose_frames`` lists those N."""
+
+    FPS = 30.0
+
+    def __init__(self, root, resize=None):
+        self.root = Path(root)
+        for sub in ("color", "depth", "pose"):
+            if not (self.root / sub).is_dir():
+                raise DatasetError(f"{self.root / sub}: missing (a ScanNet export has color/, depth/, pose/, intrinsic/)")
+        color = {}
+        for p in (self.root / "color").iterdir():
+            m = re.fullmatch(r"(\d+)\.(jpg|jpeg|png)", p.name, re.IGNORECASE)
+            if m:
+                fid = int(m.group(1))
+                if fid in color:
+                    raise DatasetError(f"{self.root / 'color'}: frame {fid} has two colour files "
+                                       f"({color[fid].name}, {p.name})")
+                color[fid] = p
+        self._ids = sorted(color)
+        if not self._ids:
+            raise DatasetError(f"{self.root / 'color'}: no N.jpg colour frames")
+        self._color = [color[i] for i in self._ids]
+        self._depth = [self.root / "depth" / f"{i}.png" for i in self._ids]
+        pose_files = [self.root / "pose" / f"{i}.txt" for i in self._ids]
+        for p in (*self._depth, *pose_files):
+            if not p.is_file():
+                raise DatasetError(f"{p}: missing (every colour frame needs its depth and pose)")
+        self._poses, self.invalid_pose_frames = [], []
+        for fid, p in zip(self._ids, pose_files):
+            T = _matrix_file(p, "camera-to-world pose")
+            if not np.any(np.isfinite(T)):  # -inf everywhere: no ground truth for this frame
+                self._poses.append(None)
+                self.invalid_pose_frames.append(fid)
+                continue
+            _check_pose(T, str(p))
+            self._poses.append(T)
+        c = _read_color(self._color[0])
+        d = _read_depth_png(self._depth[0])
+        self.color_size = (c.shape[1], c.shape[0])
+        self.depth_size = (d.shape[1], d.shape[0])
+        kfile = self.root / "intrinsic" / ("intrinsic_color.txt" if self.color_size == self.depth_size
+                                           else "intrinsic_depth.txt")
+        K = _matrix_file(kfile, "intrinsics")
+        if not np.all(np.isfinite(K[:3, :3])):
+            raise DatasetError(f"{kfile}: non-finite intrinsics")
+        cam = _camera(kfile, *self.depth_size, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+        self.intrinsics_source = str(kfile)
+        super().__init__(cam, resize)
+        self.name = self.root.name
+
+    def __len__(self):
+        return len(self._ids)
+
+    @property
+    def has_groundtruth(self):
+        return any(p is not None for p in self._poses)
+
+    def timestamps(self):
+        return np.array(self._ids, float) / self.FPS
+
+    def groundtruth_poses(self):
+        return np.array([np.full((4, 4), np.nan) if p is None else p for p in self._poses])
+
+    def __getitem__(self, i):
+        import cv2
+
+        i = self._index(i)
+        rgb = _read_color(self._color[i])
+        d = _read_depth_png(self._depth[i])
+        if (rgb.shape[1], rgb.shape[0]) != self.color_size:
+            raise DatasetError(f"{self._color[i]}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the first "
+                               f"colour frame's {self.color_size[0]}x{self.color_size[1]}")
+        if (d.shape[1], d.shape[0]) != self.depth_size:
+            raise DatasetError(f"{self._depth[i]}: size {d.shape[1]}x{d.shape[0]} differs from the first "
+                               f"depth frame's {self.depth_size[0]}x{self.depth_size[1]}")
+        if self.color_size != self.depth_size:
+            rgb = cv2.resize(rgb, self.depth_size, interpolation=cv2.INTER_AREA)
+        depth = d.astype(np.float32) / 1000.0  # 0 = invalid
+        T = None if self._poses[i] is None else self._poses[i].copy()
+        return self._finish(Frame(i, self._ids[i] / self.FPS, rgb, self.native_camera, depth, T))
+
+
+# ------------------------------------------------------------------------------------------------ EuRoC
+
+def _yaml_value(text: str, where: str):
+    text = text.strip()
+    if text.startswith("!!"):  # an OpenCV-style tag (!!opencv-matrix): the mapping that follows is what counts
+        text = text.split(None, 1)[1] if " " in text else ""
+    if text.startswith("["):
+        if not text.endswith("]"):
+            raise DatasetError(f"{where}: unterminated list {text[:60]!r}")
+        items = [s.strip() for s in text[1:-1].split(",")]
+        return [_yaml_value(s, where) for s in items if s]
+    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
+        return text[1:-1]
+    if re.fullmatch(r"[-+]?\d+", text):
+        return int(text)
+    if re.fullmatch(_NUM, text) or text.lower() in ("nan", ".nan", "inf", ".inf", "-inf", "-.inf"):
+        return float(text.replace(".inf", "inf").replace(".nan", "nan"))
+    return text
+
+
+def read_sensor_yaml(path) -> tuple[dict, dict]:
+    """The keys of an ASL ``sensor.yaml`` (EuRoC): ``key: value`` lines, flow lists ``[a, b, ...]``
+    (which may run over several lines), one level of nested mapping (``T_BS:`` + indented ``cols``,
+    ``rows``, ``data``), ``#`` comments. Returns (values, line number of each key). Not a general YAML
+    parser: PyYAML is not a dependency of this project, and these files need no more."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing (the camera's calibration)")
+    lines = _text(path).splitlines()
+    out, where, parent = {}, {}, None
+
+    def clean(s):
+        return re.sub(r"(^|\s)#.*$", "", s).rstrip()
+
+    k = 0
+    while k < len(lines):
+        lineno, line = k + 1, clean(lines[k])
+        k += 1
+        if not line.strip() or line.lstrip().startswith(("%", "---")):
+            continue
+        m = re.fullmatch(r"(\s*)([A-Za-z_][\w-]*)\s*:(?:\s+(.*))?", line)
+        if not m:
+            raise DatasetError(f"{path}:{lineno}: cannot read {lines[lineno - 1].strip()[:80]!r} (expected 'key: value')")
+        indent, key, val = len(m.group(1)), m.group(2), (m.group(3) or "").strip()
+        if val.startswith("["):
+            while "]" not in val:
+                if k >= len(lines):
+                    raise DatasetError(f"{path}:{lineno}: the list of {key!r} is not closed with ']'")
+                val += " " + clean(lines[k]).strip()
+                k += 1
+        value = _yaml_value(val, f"{path}:{lineno}")
+        if indent == 0:
+            if value == "":
+                out[key], parent = {}, key
+            else:
+                out[key], parent = value, None
+            where[key] = lineno
+        elif parent is None:
+            raise DatasetError(f"{path}:{lineno}: indented {key!r} does not belong to a key")
+        else:
+            out[parent][key] = value
+            where[f"{parent}.{key}"] = lineno
+    return out, where
+
+
+def _numbers(values: dict, where: dict, key: str, n, path: Path) -> list[float]:
+    """``values[key]`` as a list of ``n`` (an int or a tuple of allowed counts) finite numbers."""
+    v = values
+    for part in key.split("."):
+        v = v.get(part) if isinstance(v, dict) else None
+    at = f"{path}:{where[key]}" if key in where else str(path)
+    if v is None:
+        raise DatasetError(f"{at}: no {key!r}")
+    counts = (n,) if isinstance(n, int) else n
+    if (not isinstance(v, list) or len(v) not in counts
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v)):
+        raise DatasetError(f"{at}: {key!r} must be a list of {' or '.join(map(str, counts))} finite numbers, got {repr(v)[:80]}")
+    return [float(x) for x in v]
+
+
+def _csv_rows(path: Path, min_cols: int, what: str):
+    """(line number, fields) of every data line of an ASL csv; the first field an integer nanosecond
+    timestamp."""
+    rows = []
+    for k, line in enumerate(_text(path).splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) < min_cols:
+            raise DatasetError(f"{path}:{k}: expected {what}, found {len(parts)} fields")
+        if not re.fullmatch(r"\d+", parts[0]):
+            raise DatasetError(f"{path}:{k}: the timestamp {parts[0][:30]!r} is not a whole number of nanoseconds")
+        rows.append((k, parts))
+    return rows
+
+
+def _ns_to_s(ns: np.ndarray) -> np.ndarray:
+    ns = np.asarray(ns, np.int64)
+    return (ns // 10**9).astype(np.float64) + (ns % 10**9).astype(np.float64) * 1e-9
+
+
+class EuRoCSequence(_Base):
+    """EuRoC MAV in the ASL folder format; ``root`` is the ``mav0`` folder or the folder holding it.
+
+    ``cam0/data.csv`` (``#timestamp [ns],filename``) lists ``cam0/data/<ns>.png`` (greyscale, delivered as
+    3 equal channels, no depth); ``cam0/sensor.yaml`` gives ``resolution``, ``intrinsics: [fu, fv, cu, cv]``,
+    ``distortion_model: radial-tangential`` with ``distortion_coefficients: [k1, k2, p1, p2]`` and ``T_BS``
+    (body-from-sensor, row-major 4x4). Frames are undistorted to the pinhole (``self.distortion`` records
+    the coefficients; ``undistort=False`` keeps the raw frames). ``camera="cam1"`` reads the other camera.
+
+    Ground truth: ``state_groundtruth_estimate0/data.csv`` (ns, p_RS_R xyz, q_RS w x y z, ...): the body
+    (IMU) in the world; T_world_cam = T_world_body @ T_BS. It is at 200 Hz, not at the image times: the body
+    pose is interpolated linearly in position and by slerp in rotation between the samples either side; an
+    image before the first or after the last sample, or in a gap between samples longer than
+    ``max_gap_s``, has no pose (None; NaN in ``groundtruth_poses``). ``leica0/data.csv`` is a position
+    only (no orientation) and is not used (``self.groundtruth_note`` says so). Timestamps: seconds since
+    the epoch (ns * 1e-9, float64)."""
+
+    distortion = None
+    _undistort = None
+    groundtruth_note = None
+
+    def __init__(self, root, resize=None, undistort: bool = True, camera: str = "cam0", max_gap_s: float = 0.1):
+        self.root = Path(root)
+        mav0 = self.root / "mav0" if (self.root / "mav0" / camera / "data.csv").is_file() else self.root
+        self.mav0 = mav0
+        cam_dir = mav0 / camera
+        csv = cam_dir / "data.csv"
+        if not csv.is_file():
+            raise DatasetError(f"{csv}: missing (a EuRoC sequence has mav0/{camera}/data.csv)")
+        ns, files, seen = [], [], {}
+        for k, parts in _csv_rows(csv, 2, "'timestamp [ns],filename'"):
+            t = int(parts[0])
+            if t in seen:
+                raise DatasetError(f"{csv}:{k}: timestamp {t} repeats line {seen[t]}")
+            seen[t] = k
+            p = cam_dir / "data" / parts[1]
+            if not p.is_file():
+                raise DatasetError(f"{p}: missing (listed at {csv}:{k})")
+            ns.append(t)
+            files.append(p)
+        if not files:
+            raise DatasetError(f"{csv}: lists no images")
+        order = np.argsort(np.array(ns, np.int64), kind="stable")
+        self._ns = np.array(ns, np.int64)[order]
+        self._images = [files[j] for j in order]
+        cam, T_BS, coeffs = self._calibration(cam_dir / "sensor.yaml")
+        self.T_BS = T_BS
+        first = _read_color(self._images[0])
+        if (first.shape[1], first.shape[0]) != (cam.width, cam.height):
+            raise DatasetError(f"{cam_dir / 'sensor.yaml'}: resolution {cam.width}x{cam.height}, but "
+                               f"{self._images[0]} is {first.shape[1]}x{first.shape[0]}")
+        self.distortion = {"model": "radial-tangential (opencv k1 k2 p1 p2)", "coeffs": list(coeffs),
+                           "source": str(cam_dir / "sensor.yaml"), "undistorted": bool(undistort)}
+        if undistort and any(coeffs):
+            self._undistort = _Undistorter(cam, coeffs)
+        super().__init__(cam, resize)
+        self._poses = self._groundtruth(mav0, float(max_gap_s))
+        self.name = (self.root.parent.name if self.root.name == "mav0" else self.root.name) or "euroc"
+
+    @staticmethod
+    def _calibration(path: Path):
+        v, where = read_sensor_yaml(path)
+        model = v.get("camera_model", "pinhole")
+        if model != "pinhole":
+            raise DatasetError(f"{path}:{where.get('camera_model', 0)}: camera_model {model!r} is not supported "
+                               f"(pinhole only)")
+        dmodel = v.get("distortion_model", "radial-tangential")
+        if dmodel not in ("radial-tangential", "radtan", "plumb_bob"):
+            raise DatasetError(f"{path}:{where.get('distortion_model', 0)}: distortion_model {dmodel!r} is not "
+                               f"supported (radial-tangential only)")
+        fu, fv, cu, cv = _numbers(v, where, "intrinsics", 4, path)
+        res = _numbers(v, where, "resolution", 2, path)
+        if not all(r == int(r) and r > 0 for r in res):
+            raise DatasetError(f"{path}:{where['resolution']}: resolution must be two positive whole numbers, got {res}")
+        coeffs = _numbers(v, where, "distortion_coefficients", (4, 5), path) if "distortion_coefficients" in v \
+            else [0.0, 0.0, 0.0, 0.0]
+        cam = _camera(f"{path}:{where['intrinsics']}", int(res[0]), int(res[1]), fu, fv, cu, cv)
+        if "T_BS" not in v:
+            raise DatasetError(f"{path}: no 'T_BS' (the camera's pose in the body frame)")
+        if not isinstance(v["T_BS"], dict):
+            raise DatasetError(f"{path}:{where['T_BS']}: 'T_BS' must have cols, rows and data")
+        for rc in ("rows", "cols"):
+            if v["T_BS"].get(rc, 4) != 4:
+                raise DatasetError(f"{path}:{where.get('T_BS.' + rc)}: T_BS {rc} is {v['T_BS'][rc]!r}, not 4")
+        T_BS = np.array(_numbers(v, where, "T_BS.data", 16, path)).reshape(4, 4)
+        _check_pose(T_BS, f"{path}:{where.get('T_BS.data', where['T_BS'])} (T_BS)")
+        return cam, T_BS, coeffs
+
+    def _groundtruth(self, mav0: Path, max_gap_s: float):
+        from scipy.spatial.transform import Rotation
+
+        n = len(self._images)
+        gt = mav0 / "state_groundtruth_estimate0" / "data.csv"
+        if not gt.is_file():
+            self.groundtruth_note = (f"no {gt}" + ("; leica0/data.csv is a position only (no orientation) and is "
+                                                    "not used" if (mav0 / "leica0" / "data.csv").is_file() else ""))
+            return None
+        rows = _csv_rows(gt, 8, "'timestamp, p_RS_R x y z, q_RS w x y z, ...' (8 or more fields)")
+        if not rows:
+            raise DatasetError(f"{gt}: no ground-truth samples")
+        t, p, q, lines = [], [], [], []
+        for k, parts in rows:
+            try:
+                vals = [float(x) for x in parts[1:8]]
+            except ValueError:
+                raise DatasetError(f"{gt}:{k}: not a number in the pose fields {','.join(parts[1:8])[:80]!r}") from None
+            if not np.all(np.isfinite(vals)):
+                raise DatasetError(f"{gt}:{k}: non-finite value")
+            qn = np.linalg.norm(vals[3:7])
+            if abs(qn - 1.0) > 1e-2:
+                raise DatasetError(f"{gt}:{k}: quaternion (q_RS w x y z) has norm {qn:.6g}, not 1")
+            t.append(int(parts[0]))
+            p.append(vals[:3])
+            q.append(np.array(vals[3:7]) / qn)
+            lines.append(k)
+        t = np.array(t, np.int64)
+        order = np.argsort(t, kind="stable")
+        t, p, q, lines = t[order], np.array(p)[order], np.array(q)[order], np.array(lines)[order]
+        rep = np.flatnonzero(np.diff(t) == 0)
+        if len(rep):
+            raise DatasetError(f"{gt}:{lines[rep[0] + 1]}: timestamp {t[rep[0]]} repeats line {lines[rep[0]]}")
+        rot = Rotation.from_quat(q[:, [1, 2, 3, 0]])  # scipy: x y z w
+        poses = [None] * n
+        hi = np.searchsorted(t, self._ns, side="left")  # t[hi - 1] < ns <= t[hi]
+        for i, (ns, j) in enumerate(zip(self._ns, hi)):
+            if j == len(t) or (j == 0 and ns != t[0]):
+                continue  # outside the ground truth's time span
+            if t[j] == ns:
+                R, pos = rot[j].as_matrix(), p[j]
+            else:
+                a, b = j - 1, j
+                if (t[b] - t[a]) * 1e-9 > max_gap_s:
+                    continue
+                f = float(ns - t[a]) / float(t[b] - t[a])
+                rel = (rot[a].inv() * rot[b]).as_rotvec()
+                R = (rot[a] * Rotation.from_rotvec(rel * f)).as_matrix()
+                pos = (1.0 - f) * p[a] + f * p[b]
+            T_wb = np.eye(4)
+            T_wb[:3, :3], T_wb[:3, 3] = R, pos
+            poses[i] = T_wb @ self.T_BS
+        if not any(P is not None for P in poses):
+            self.groundtruth_note = f"{gt}: no image lies within the ground truth's time span"
+        return poses
+
+    def __len__(self):
+        return len(self._images)
+
+    @property
+    def has_groundtruth(self):
+        return self._poses is not None and any(P is not None for P in self._poses)
+
+    def timestamps(self):
+        return _ns_to_s(self._ns)
+
+    def groundtruth_poses(self):
+        if self._poses is None:
+            raise DatasetError(f"{self.mav0}: no ground-truth poses ({self.groundtruth_note})")
+        return np.array([np.full((4, 4), np.nan) if P is None else P for P in self._poses])
+
+    def __getitem__(self, i):
+        i = self._index(i)
+        img = _read_color(self._images[i])
+        cam = self.native_camera
+        if img.shape[:2] != (cam.height, cam.width):
+            raise DatasetError(f"{self._images[i]}: size {img.shape[1]}x{img.shape[0]} differs from sensor.yaml's "
+                               f"resolution {cam.width}x{cam.height}")
+        if self._undistort is not None:
+            img = self._undistort.color(img)
+        T = None if self._poses is None or self._poses[i] is None else self._poses[i].copy()
+        return self._finish(Frame(i, float(_ns_to_s(self._ns[i:i + 1])[0]), img, cam, None, T))

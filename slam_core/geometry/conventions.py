@@ -1,4 +1,5 @@
-"""The one place where Blender camera axes meet blendslam's OpenCV camera axes.
+"""The one place where other camera conventions (Blender, OpenGL / nerfstudio, COLMAP pixels) meet
+blendslam's OpenCV camera axes.
 
 Inside blendslam a camera looks down +z with +x right and +y down (OpenCV). Poses are named
 ``T_<to>_<from>``: ``T_world_cam`` maps camera coordinates into world coordinates. The world frame is
@@ -28,6 +29,26 @@ def blender_matrix_world_from_T_world_cam(T_world_cam) -> np.ndarray:
     """Blender camera ``matrix_world`` [4, 4] that realises the OpenCV-axes pose ``T_world_cam``."""
     T = np.asarray(T_world_cam, dtype=np.float64).reshape(4, 4)
     return T @ BLENDER_CAM_FROM_OPENCV_CAM
+
+
+#: nerfstudio / NeRF / OpenGL camera axes (+x right, +y up, looking down -z) are Blender's camera axes.
+OPENGL_CAM_FROM_OPENCV_CAM = BLENDER_CAM_FROM_OPENCV_CAM
+#: COLMAP and nerfstudio put pixel (0, 0)'s centre at (0.5, 0.5) (the image's corner is the origin);
+#: blendslam (OpenCV) puts it at (0, 0): their principal point is ours plus this.
+CORNER_PIXEL_OFFSET = 0.5
+
+
+def opengl_c2w_from_T_world_cam(T_world_cam) -> np.ndarray:
+    """nerfstudio's ``transform_matrix`` (camera-to-world, OpenGL camera axes) of OpenCV-axes poses [..., 4, 4]."""
+    return np.asarray(T_world_cam, dtype=np.float64) @ OPENGL_CAM_FROM_OPENCV_CAM
+
+
+def T_world_cam_from_opengl_c2w(c2w) -> np.ndarray:
+    """OpenCV-axes poses [..., 4, 4] of nerfstudio ``transform_matrix`` values (3x4 or 4x4)."""
+    M = np.asarray(c2w, dtype=np.float64)
+    if M.shape[-2:] == (3, 4):
+        M = np.concatenate([M, np.broadcast_to([0.0, 0.0, 0.0, 1.0], M.shape[:-2] + (1, 4))], -2)
+    return M @ OPENGL_CAM_FROM_OPENCV_CAM
 
 
 #: Blender camera sensor width (mm) that blendslam's cameras use (any value works; it fixes the lens).

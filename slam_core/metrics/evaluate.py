@@ -85,6 +85,29 @@ def plot_trajectory(m, out_dir: Path) -> list[Path]:
     return [p1, p2]
 
 
+def frame_match_dt(t_gt: np.ndarray) -> float:
+    """The tolerance that pairs an estimated pose with a sequence frame: half a frame interval."""
+    return 0.5 * float(np.median(np.diff(t_gt))) if len(t_gt) > 1 else 0.01
+
+
+def align_to_groundtruth(t_gt, T_gt, t_est, T_est, align: str):
+    """The transform taking an estimate (and its map) into the ground-truth world, x_gt = s R x + t
+    (Umeyama on the matched positions; ``align`` none / se3 / sim3), and the matched indices
+    (ig into the ground truth, ie into the estimate; frames without ground truth left out)."""
+    from slam_core.geometry.lie import umeyama
+    from slam_core.metrics.trajectory import match_timestamps
+
+    ig, ie = match_timestamps(t_gt, t_est, max_dt=frame_match_dt(t_gt))
+    ok = np.isfinite(T_gt[ig]).all((1, 2))
+    ig, ie = ig[ok], ie[ok]
+    if align == "none":
+        return np.eye(3), np.zeros(3), 1.0, ig, ie
+    if len(ig) < 3:
+        raise EvaluationError(f"{align} alignment needs 3 or more poses with ground truth, found {len(ig)}")
+    R, t, s = umeyama(T_est[ie, :3, 3], T_gt[ig, :3, 3], with_scale=align == "sim3")
+    return R, t, s, ig, ie
+
+
 def check_run_sequence(run: Path, seq) -> None:
     """Refuse to evaluate a run against another sequence than the one it was made on (config.json's
     ``sequence``: frame count, first / last timestamp and, for generated ones, the generation params)."""
@@ -122,22 +145,11 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
         raise EvaluationError(f"{getattr(seq, 'root', seq)}: the sequence has no ground truth to evaluate against")
     t_est, T_est = read_trajectory(traj_p, unique_stamps=True)
     t_gt, T_gt = seq.timestamps(), seq.groundtruth_poses()
-    max_dt = 0.5 * float(np.median(np.diff(t_gt))) if len(t_gt) > 1 else 0.01  # half a frame
-    m = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align=align, max_dt=max_dt,
+    m = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align=align, max_dt=frame_match_dt(t_gt),
                             names=(f"{getattr(seq, 'root', 'the sequence')} (ground truth)", str(traj_p)))
     res = m.summary()
     # the same alignment (estimate -> ground-truth world) moves the map
-    from slam_core.geometry.lie import umeyama
-    from slam_core.metrics.trajectory import match_timestamps
-
-    ig, ie = match_timestamps(t_gt, t_est, max_dt=max_dt)
-    ok = np.isfinite(T_gt[ig]).all((1, 2))
-    ig, ie = ig[ok], ie[ok]
-    if align == "none":
-        R, t, s = np.eye(3), np.zeros(3), 1.0
-    else:
-        R, t, s = umeyama(T_est[ie, :3, 3], T_gt[ig, :3, 3], with_scale=align == "sim3")
-    # the transform that takes the estimate (and its map) into the ground-truth world: x_gt = s R x + t
+    R, t, s, ig, ie = align_to_groundtruth(t_gt, T_gt, t_est, T_est, align)
     res["alignment"] = {"kind": align, "R": np.asarray(R).tolist(), "t": np.asarray(t).tolist(), "s": float(s)}
     frame_of_est = dict(zip(ie.tolist(), ig.tolist()))
     kf_p = run / "keyframes.txt"
