@@ -136,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", type=int, default=None, help="only the first N frames (default: all)")
     r.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    r.add_argument("--sh-degree", type=int, choices=[0, 1, 2, 3], default=None,
+                   help="map.ply's spherical-harmonics degree (default 0, colour only; 3 for the INRIA 3DGS code)")
     r.add_argument("--force", action="store_true", help="replace a finished (or interrupted) run folder whole")
     r.add_argument("--resume", action="store_true",
                    help="finish an interrupted run: finished variants are kept, the current one continues from its "
@@ -144,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="save the running system's state every N frames, for --resume (default 10; 0 = never)")
     r.add_argument("--json", action="store_true")
     r.add_argument("--quiet", action="store_true")
-    o = sub.add_parser("config", help="list a SLAM system's options (for --set KEY=VALUE and --config files)")
+    o = sub.add_parser("config", help="list a SLAM system's options (for --set KEY=VALUE and --config files)",
+                       description="blendslam config [show] SYSTEM: every option with its type, default, rule and meaning.")
     o.add_argument("system", choices=list(SYSTEMS))
     o.add_argument("--json", action="store_true", help="print the options as one JSON object, the last line")
     q = sub.add_parser("query", help="score a run's Gaussians against a text query")
@@ -310,8 +313,9 @@ def _run(a) -> int:
 
     spec = get_system(a.system)
     base = spec.config.overrides_from_file(a.config) if a.config else None
+    sets = _parse_sets(a.set + ([f"sh_degree={a.sh_degree}"] if a.sh_degree is not None else []))
     cfg = make_config(a.system, prior=a.prior, features=a.features, max_frames=a.frames, seed=a.seed,
-                      sets=_parse_sets(a.set), base=base)
+                      sets=sets, base=base)
     spec.variants(cfg, tuple(a.baseline or ()), tuple(a.ablate or ()))  # bad combinations fail before any work
     if a.checkpoint_every < 0:
         raise BlendslamError(f"--checkpoint-every must be >= 0, got {a.checkpoint_every}")
@@ -466,6 +470,8 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if len(argv) >= 2 and argv[0] == "bench" and argv[1] in ("report", "compare"):
         return _main_bench_tool(argv[1], argv[2:])
+    if len(argv) >= 2 and argv[:2] == ["config", "show"]:  # blendslam config show SYSTEM = blendslam config SYSTEM
+        argv = ["config", *argv[2:]]
     p = build_parser()
     a = p.parse_args(argv)
     if not os.environ.get("BLENDSLAM_DEBUG"):  # a failed write's destructor (zipfile) prints no traceback

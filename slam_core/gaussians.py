@@ -6,10 +6,11 @@ themselves. Every per-Gaussian field has the same first dimension; selection, re
 concatenation keep them aligned.
 
 Files:
-  * ``save_ply`` / ``load_ply``: the INRIA 3DGS layout (``x y z nx ny nz f_dc_0..2 f_rest_0..44
+  * ``save_ply`` / ``load_ply``: the INRIA 3DGS layout (``x y z nx ny nz f_dc_0..2 [f_rest_*]
     opacity scale_0..2 rot_0..3``, float32, opacity as a logit, scales as logs, rot_0 = w), so
-    standard splat viewers open it; extra ``class_id`` (int) property; our normals in nx ny nz;
-    features in a sidecar ``<name>.features.npy``.
+    standard splat viewers open it; SH degree 0 by default (``sh_degree=3`` pads f_rest_0..44 for
+    the INRIA code); extra ``class_id`` (int) property; our normals in nx ny nz; features in a
+    sidecar ``<name>.features.npy``. ``load_ply`` also reads SuperSplat's compressed PLY.
   * ``save_state`` / ``load_state``: lossless ``.npz`` of every field including the statistics.
 """
 
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from slam_core.errors import FormatError
-from slam_core.io.ply import read_ply, write_ply
+from slam_core.io.ply import decompress_supersplat, is_supersplat, read_ply_elements, write_ply
 
 SH_C0 = 0.28209479177387814
 STATE_FORMAT = "blendslam-gaussian-map"
@@ -178,10 +179,16 @@ class GaussianMap:
         return render(self.means, self.rotations, self.scales, self.opacities, self.colors, camera, T_world_cam, **kw)
 
     # ------------------------------------------------------------------ files
-    def save_ply(self, path) -> None:
+    def save_ply(self, path, sh_degree: int = 0) -> None:
+        """The INRIA 3DGS layout. The map's colour is SH degree 0; ``sh_degree`` 1-3 pads the
+        ``f_rest_*`` coefficients with zeros (3 ((d + 1)^2 - 1) of them: 45 for degree 3, the INRIA
+        code's default, which refuses a file with fewer)."""
         path = Path(path)
+        if sh_degree not in (0, 1, 2, 3):
+            raise ValueError(f"sh_degree must be 0, 1, 2 or 3, got {sh_degree!r}")
         n = len(self)
-        names = (["x", "y", "z", "nx", "ny", "nz"] + [f"f_dc_{i}" for i in range(3)] + [f"f_rest_{i}" for i in range(45)]
+        n_rest = 3 * ((sh_degree + 1) ** 2 - 1)
+        names = (["x", "y", "z", "nx", "ny", "nz"] + [f"f_dc_{i}" for i in range(3)] + [f"f_rest_{i}" for i in range(n_rest)]
                  + ["opacity"] + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)])
         dtype = [(k, "<f4") for k in names] + [("class_id", "<i4")]
         v = np.zeros(n, dtype)
@@ -199,7 +206,8 @@ class GaussianMap:
         for i in range(4):
             v[f"rot_{i}"] = R[:, i]
         v["class_id"] = c(self.class_ids).astype(np.int32)
-        write_ply(path, v, comments=["blendslam Gaussian map (INRIA 3DGS layout, SH degree 0 stored as degree 3)"])
+        write_ply(path, v, comments=[f"blendslam Gaussian map (INRIA 3DGS layout, SH degree {sh_degree}"
+                                     + (")" if sh_degree == 0 else "; the colour is degree 0, f_rest zero)")])
         side = path.with_suffix(".features.npy")
         if self.features is not None:
             np.save(side, self.features.detach().cpu().numpy())
@@ -209,7 +217,8 @@ class GaussianMap:
     @staticmethod
     def load_ply(path, dtype=torch.float32) -> "GaussianMap":
         path = Path(path)
-        v = read_ply(path)
+        elements = read_ply_elements(path)
+        v = decompress_supersplat(elements, path) if is_supersplat(elements) else elements["vertex"]
         need = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
                 "rot_0", "rot_1", "rot_2", "rot_3"]
         missing = [k for k in need if k not in (v.dtype.names or ())]

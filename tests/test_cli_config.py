@@ -35,6 +35,9 @@ def test_config_lists_every_option_with_its_default(system, cls):
     assert by["point_stride"]["rule"] == "> 0" and by["min_conf"]["rule"] == "in [0, 1]"
     assert "pixel" in by["point_stride"]["note"]  # the comment beside the field
     assert all(o["name"] in p.stdout for o in opts)
+    assert by["sh_degree"]["rule"] == "in [0, 3]" and by["sh_degree"]["type"] == "int"
+    shown = run_cli("config", "show", system, "--json", timeout=120)  # the spelling of issue 17
+    assert shown.returncode == 0 and shown.stdout == p.stdout
 
 
 def test_a_run_config_json_loads_back_to_the_same_config(tiny_run, tmp_path):
@@ -64,10 +67,13 @@ def test_run_with_a_config_file_and_overrides(tiny_room, tmp_path):
     cfg_file.write_text(json.dumps({"buffer_size": 3, "point_stride": 4, "seed": 5}))
     out = tmp_path / "run"
     p = run_cli("run", "monoem", "--data", tiny_room, "--out", out, "--config", cfg_file, "--set", "point_stride=8",
-                "--seed", "2", "--quiet", timeout=600)
+                "--seed", "2", "--sh-degree", "3", "--quiet", timeout=600)
     assert p.returncode == 0, p.stderr
     saved = json.loads((out / "config.json").read_text())
     assert saved["buffer_size"] == 3 and saved["point_stride"] == 8 and saved["seed"] == 2  # file < flags < --set
+    from slam_core.io.ply import read_ply
+
+    assert saved["sh_degree"] == 3 and "f_rest_44" in read_ply(out / "map.ply").dtype.names  # the INRIA code's layout
     assert saved["prior"] == "auto" and saved["features"] == "auto"
     # the saved config.json reproduces the run
     again = tmp_path / "again"
@@ -75,6 +81,9 @@ def test_run_with_a_config_file_and_overrides(tiny_room, tmp_path):
                 timeout=600)
     assert p.returncode == 0, p.stderr
     assert (again / "trajectory.txt").read_bytes() == (out / "trajectory.txt").read_bytes()
+    assert (again / "map.ply").read_bytes() == (out / "map.ply").read_bytes()
+    p = run_cli("run", "monoem", "--data", tiny_room, "--out", tmp_path / "y", "--set", "sh_degree=4", timeout=120)
+    assert p.returncode == 2 and "sh_degree must be <= 3, got 4" in p.stderr, p.stderr
     p = run_cli("run", "s3po", "--data", tiny_room, "--out", tmp_path / "x", "--config", out / "config.json",
                 timeout=120)
     assert p.returncode == 2 and "not a S3POConfig one" in p.stderr and "Traceback" not in p.stderr, p.stderr

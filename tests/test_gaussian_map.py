@@ -32,7 +32,7 @@ def test_ply_roundtrip_inria_layout(tmp_path):
     v = read_ply(tmp_path / "map.ply")
     names = v.dtype.names
     assert names[:9] == ("x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2")
-    assert "f_rest_44" in names and names.index("opacity") == 9 + 45 and "class_id" in names
+    assert not any(k.startswith("f_rest") for k in names) and names.index("opacity") == 9 and "class_id" in names
     assert all(v.dtype[k] == np.float32 for k in names if k != "class_id")
     np.testing.assert_allclose(v["opacity"], np.log(m.opacities / (1 - m.opacities)).numpy(), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(v["scale_0"], np.log(m.scales[:, 0].numpy()), rtol=1e-5)
@@ -41,6 +41,109 @@ def test_ply_roundtrip_inria_layout(tmp_path):
     for name in ("means", "scales", "rotations", "colors", "opacities", "normals", "features"):
         torch.testing.assert_close(getattr(back, name), getattr(m, name), atol=1e-5, rtol=1e-5)
     assert torch.equal(back.class_ids, m.class_ids)
+
+
+def _inria_sh_rest(v, max_sh_degree: int) -> np.ndarray:
+    """What the INRIA 3DGS code's GaussianModel.load_ply does with f_rest_*: sorted by their index, the
+    count must be 3 ((d + 1)^2 - 1) for its max_sh_degree d, reshaped to [N, 3, (d + 1)^2 - 1]."""
+    extra = sorted((k for k in v.dtype.names if k.startswith("f_rest_")), key=lambda k: int(k.split("_")[-1]))
+    assert len(extra) == 3 * (max_sh_degree + 1) ** 2 - 3
+    return np.stack([v[k] for k in extra], 1).reshape(len(v), 3, -1) if extra else np.zeros((len(v), 3, 0))
+
+
+@pytest.mark.parametrize("degree", [0, 1, 3])
+def test_ply_sh_degree(tmp_path, degree):
+    m = make_map(features=False)
+    m.save_ply(tmp_path / "map.ply", sh_degree=degree)
+    v = read_ply(tmp_path / "map.ply")
+    rest = _inria_sh_rest(v, degree)
+    assert rest.shape == (len(m), 3, (degree + 1) ** 2 - 1) and not rest.any()
+    back = GaussianMap.load_ply(tmp_path / "map.ply")
+    torch.testing.assert_close(back.colors, m.colors, atol=1e-5, rtol=1e-5)
+    if degree == 0:  # degree 3 stores 45 zero floats more per Gaussian: 3.6x the file of degree 0
+        m.save_ply(tmp_path / "d3.ply", sh_degree=3)
+        ratio = (tmp_path / "d3.ply").stat().st_size / (tmp_path / "map.ply").stat().st_size
+        assert ratio > 3.0
+    with pytest.raises(ValueError, match="sh_degree"):
+        m.save_ply(tmp_path / "x.ply", sh_degree=4)
+
+
+def _supersplat_encode(m, path, chunk_colours: bool):
+    """A compressed PLY written the way SuperSplat / splat-transform lay it out (coded here from the
+    format's description): per 256 splats a chunk with the position and log-scale boxes (and the
+    colour range), per splat 11-10-11 bit position and log-scale, 8-8-8-8 colour + opacity, the
+    rotation as its largest component's index and the other three in 10 bits."""
+    from slam_core.io.ply import SUPERSPLAT_CHUNK
+
+    P, S = m.means.double().numpy(), np.log(m.scales.double().numpy())
+    C, A = m.colors.double().numpy(), m.opacities.double().numpy()
+    Q = m.rotations.double().numpy()
+    Q = Q / np.linalg.norm(Q, axis=1, keepdims=True)
+    n, nc = len(m), -(-len(m) // SUPERSPLAT_CHUNK)
+    ck = [f"{a}_{x}" for a in ("min", "max") for x in "xyz"] + [f"{a}_scale_{x}" for a in ("min", "max") for x in "xyz"]
+    if chunk_colours:
+        ck += [f"{a}_{x}" for a in ("min", "max") for x in "rgb"]
+    chunks = np.zeros(nc, [(k, "<f4") for k in ck])
+    ci = np.arange(n) // SUPERSPLAT_CHUNK
+
+    def norm(x, lo, hi):
+        return np.where(hi > lo, (x - lo) / np.where(hi > lo, hi - lo, 1), 0.0)
+
+    def q(x, bits):
+        return np.round(np.clip(x, 0, 1) * ((1 << bits) - 1)).astype(np.uint32)
+
+    packed = {}
+    for key, X in (("position", P), ("scale", S)):
+        pre = "" if key == "position" else "scale_"
+        lo = np.array([X[ci == c].min(0) for c in range(nc)])
+        hi = np.array([X[ci == c].max(0) for c in range(nc)])
+        for j, a in enumerate("xyz"):
+            chunks[f"min_{pre}{a}"], chunks[f"max_{pre}{a}"] = lo[:, j], hi[:, j]
+        lo32 = np.stack([chunks[f"min_{pre}{a}"] for a in "xyz"], 1).astype(np.float64)[ci]
+        hi32 = np.stack([chunks[f"max_{pre}{a}"] for a in "xyz"], 1).astype(np.float64)[ci]
+        t = norm(X, lo32, hi32)
+        packed[key] = (q(t[:, 0], 11) << 21) | (q(t[:, 1], 10) << 11) | q(t[:, 2], 11)
+    if chunk_colours:
+        for j, a in enumerate("rgb"):
+            chunks[f"min_{a}"] = [C[ci == c, j].min() for c in range(nc)]
+            chunks[f"max_{a}"] = [C[ci == c, j].max() for c in range(nc)]
+        lo = np.stack([chunks[f"min_{a}"] for a in "rgb"], 1).astype(np.float64)[ci]
+        hi = np.stack([chunks[f"max_{a}"] for a in "rgb"], 1).astype(np.float64)[ci]
+        C = norm(C, lo, hi)
+    packed["color"] = (q(C[:, 0], 8) << 24) | (q(C[:, 1], 8) << 16) | (q(C[:, 2], 8) << 8) | q(A, 8)
+    big = np.abs(Q).argmax(1)
+    Q = Q * np.where(Q[np.arange(n), big] < 0, -1, 1)[:, None]  # the largest component positive
+    rot = big.astype(np.uint32) << 30
+    for n_other, shift in enumerate((20, 10, 0)):
+        other = np.array([[k for k in range(4) if k != b][n_other] for b in big])
+        rot |= q(Q[np.arange(n), other] / np.sqrt(2.0) + 0.5, 10) << shift
+    packed["rotation"] = rot
+    verts = np.zeros(n, [(f"packed_{k}", "<u4") for k in ("position", "rotation", "scale", "color")])
+    for k, x in packed.items():
+        verts[f"packed_{k}"] = x
+    props = lambda arr, t: "".join(f"property {t} {k}\n" for k in arr.dtype.names)  # noqa: E731
+    head = (f"ply\nformat binary_little_endian 1.0\nelement chunk {nc}\n{props(chunks, 'float')}"
+            f"element vertex {n}\n{props(verts, 'uint')}end_header\n")
+    path.write_bytes(head.encode() + chunks.tobytes() + verts.tobytes())
+
+
+@pytest.mark.parametrize("chunk_colours", [False, True])
+def test_supersplat_compressed_ply(tmp_path, chunk_colours):
+    m = make_map(n=700, features=False)  # three chunks, the last one partial
+    _supersplat_encode(m, tmp_path / "c.ply", chunk_colours)
+    back = GaussianMap.load_ply(tmp_path / "c.ply")
+    assert len(back) == len(m)
+    box = (m.means.max(0).values - m.means.min(0).values).numpy()
+    assert np.all(np.abs(back.means - m.means).numpy() <= box / 1023 + 1e-6)  # 10 bits of a chunk's box at worst
+    assert float((back.colors - m.colors).abs().max()) <= 1 / 255 + 1e-6
+    assert float((back.opacities - m.opacities).abs().max()) <= 1 / 255 + 1e-6
+    assert float((np.log(back.scales) - np.log(m.scales)).abs().max()) <= float(np.log(m.scales).abs().max()) * 2 / 1023
+    dots = (back.rotations * m.rotations / m.rotations.norm(dim=1, keepdim=True)).sum(1).abs()
+    assert float(dots.min()) > 0.999  # q and -q are one rotation
+    raw = (tmp_path / "c.ply").read_bytes()
+    (tmp_path / "bad.ply").write_bytes(raw.replace(b"element chunk 3", b"element chunk 2"))
+    with pytest.raises(FormatError):
+        GaussianMap.load_ply(tmp_path / "bad.ply")
 
 
 def test_state_is_lossless(tmp_path):

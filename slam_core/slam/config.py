@@ -25,12 +25,14 @@ class SLAMConfig:
     point_stride: int = 4          # use every n-th pixel of a prediction
     min_conf: float = 0.3          # prediction pixels below this confidence are dropped
     max_depth: float = 0.0         # 0: no limit
+    sh_degree: int = 0             # map.ply's SH degree: 0 = colour only; 1-3 pad f_rest with zeros (3 for the INRIA code)
 
     # Value rules, checked in __post_init__ (each subclass adds its own): every number is finite and
     # >= 0; POSITIVE ones > 0 (ints >= 1); UNIT ones in [0, 1]; CHOICES name the allowed strings.
     POSITIVE: ClassVar[tuple] = ("point_stride",)
     UNIT: ClassVar[tuple] = ("min_conf",)
     CHOICES: ClassVar[dict] = {}
+    MAXIMUM: ClassVar[dict] = {"sh_degree": 3}
 
     def __post_init__(self):
         self._check_types()
@@ -42,6 +44,7 @@ class SLAMConfig:
         positive = {n for c in type(self).__mro__ for n in getattr(c, "POSITIVE", ())}
         unit = {n for c in type(self).__mro__ for n in getattr(c, "UNIT", ())}
         choices = {k: v for c in reversed(type(self).__mro__) for k, v in getattr(c, "CHOICES", {}).items()}
+        maximum = {k: v for c in reversed(type(self).__mro__) for k, v in getattr(c, "MAXIMUM", {}).items()}
         for f in fields(self):
             v, kind = getattr(self, f.name), str(f.type)
             where = f"{name} option {f.name}"
@@ -77,6 +80,8 @@ class SLAMConfig:
                 raise ConfigError(f"{where} must be > 0, got {v!r}")
             if f.name in unit and v > 1:
                 raise ConfigError(f"{where} must lie in [0, 1], got {v!r}")
+            if f.name in maximum and v > maximum[f.name]:
+                raise ConfigError(f"{where} must be <= {maximum[f.name]}, got {v!r}")
 
     def params(self, cls):
         """The narrow parameter object ``cls`` (a dataclass whose fields are some of this config's),
@@ -113,7 +118,9 @@ class SLAMConfig:
         out = []
         for f in fields(cls):
             kind = str(f.type)
+            maximum = {k: v for c in reversed(cls.__mro__) for k, v in getattr(c, "MAXIMUM", {}).items()}
             rule = ("one of " + ", ".join(choices[f.name]) if f.name in choices else
+                    f"in [0, {maximum[f.name]}]" if f.name in maximum else
                     "> 0" if f.name in positive else "in [0, 1]" if f.name in unit else
                     ">= 0" if kind in ("int", "float") else "")
             out.append({"name": f.name, "type": kind, "default": getattr(default, f.name), "rule": rule,

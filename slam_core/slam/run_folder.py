@@ -12,12 +12,13 @@ from slam_core.io.atomic import atomic_path, write_atomic, write_text_atomic
 from slam_core.io.tum import write_tum
 
 
-def save_map(gmap, path: Path) -> None:
-    """map.ply and its features sidecar (map.features.npy), each written under a temporary name first."""
+def save_map(gmap, path: Path, sh_degree: int = 0) -> None:
+    """map.ply (``sh_degree``: GaussianMap.save_ply) and its features sidecar (map.features.npy), each
+    written under a temporary name first."""
     path = Path(path)
     side = path.with_suffix(".features.npy")
     with atomic_path(path) as tmp:
-        gmap.save_ply(tmp)  # writes tmp and, with features, tmp's own sidecar
+        gmap.save_ply(tmp, sh_degree=sh_degree)  # writes tmp and, with features, tmp's own sidecar
         tmp_side = tmp.with_suffix(".features.npy")
         if tmp_side.exists():
             os.replace(tmp_side, side)
@@ -41,7 +42,7 @@ def write_run(out: Path, seq, results, gmap, cfg, extra_config: dict, timings_s:
     track = [{"frame": r.index, "status": r.status.value, "fitness": r.fitness, **r.stats} for r in results]
     write_text_atomic(out / "tracking.json", json.dumps({"frames": track, "events": events or []}, indent=1)
                       if events is not None else json.dumps(track, indent=1))
-    save_map(gmap, out / "map.ply")
+    save_map(gmap, out / "map.ply", sh_degree=getattr(cfg, "sh_degree", 0))
     write_atomic(out / "map.state.npz", gmap.save_state)
     cfg_json = {"system": type(cfg).__name__, **cfg.to_dict(), **extra_config}
     write_text_atomic(out / "config.json", json.dumps(cfg_json, indent=2) + "\n")
