@@ -2,6 +2,8 @@
 
 import json
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -36,12 +38,48 @@ def test_psnr_ssim():
     a = np.full((32, 32, 3), 0.5)
     b = a + 0.1
     assert abs(psnr(b, a) - 20.0) < 1e-9 and psnr(a, a) == float("inf")
-    # constant images: SSIM = (2ab + C1) / (a^2 + b^2 + C1)
-    c1 = 0.01**2
-    assert abs(ssim(b, a) - (2 * 0.5 * 0.6 + c1) / (0.25 + 0.36 + c1)) < 1e-9
     rng = np.random.default_rng(1)
     img = rng.random((40, 40, 3))
     assert ssim(img, img) == pytest.approx(1.0) and ssim(np.clip(img + 0.2 * rng.normal(size=img.shape), 0, 1), img) < 0.9
+
+
+def _ssim_3dgs(img1, img2, window_size=11, sigma=1.5):
+    """SSIM as the 3DGS code (utils/loss_utils.py) and MonoGS's evaluation compute it, written here from
+    its formula: a normalised 11-tap Gaussian (sigma 1.5) outer product, conv2d per channel with
+    zero padding window_size // 2, C1 = 0.01^2, C2 = 0.03^2, the mean of the map."""
+    import torch
+    import torch.nn.functional as F
+
+    x = torch.arange(window_size, dtype=torch.float64) - window_size // 2
+    g = torch.exp(-x**2 / (2 * sigma**2))
+    g = g / g.sum()
+    w = (g[:, None] @ g[None, :]).expand(3, 1, window_size, window_size)
+    t1 = torch.from_numpy(np.asarray(img1, np.float64)).permute(2, 0, 1)[None]
+    t2 = torch.from_numpy(np.asarray(img2, np.float64)).permute(2, 0, 1)[None]
+    conv = lambda a: F.conv2d(a, w, padding=window_size // 2, groups=3)  # noqa: E731
+    mu1, mu2 = conv(t1), conv(t2)
+    s11, s22, s12 = conv(t1 * t1) - mu1**2, conv(t2 * t2) - mu2**2, conv(t1 * t2) - mu1 * mu2
+    C1, C2 = 0.01**2, 0.03**2
+    m = ((2 * mu1 * mu2 + C1) * (2 * s12 + C2)) / ((mu1**2 + mu2**2 + C1) * (s11 + s22 + C2))
+    return float(m.mean())
+
+
+def test_ssim_equals_the_3dgs_implementation():
+    rng = np.random.default_rng(3)
+    a = rng.random((48, 64, 3))
+    pairs = [(np.full((32, 32, 3), 0.6), np.full((32, 32, 3), 0.5)),  # the borders count, as upstream
+             (np.clip(a + 0.1 * rng.normal(size=a.shape), 0, 1), a), (a[::-1].copy(), a)]
+    import cv2
+
+    from slam_core.data.readers import _read_color
+
+    real = sorted((Path(__file__).resolve().parents[2] / "shared" / "data" / "7scenes-redkitchen-150-199" /
+                   "rgbd-frames").glob("frame-*.color.png"))[:2]
+    if len(real) == 2:  # a real frame against its neighbour (the shared data, where it is beside the checkout)
+        f0, f1 = (cv2.resize(_read_color(p), (160, 120), interpolation=cv2.INTER_AREA) / 255.0 for p in real)
+        pairs.append((f1, f0))
+    for x, y in pairs:
+        assert abs(ssim(x, y) - _ssim_3dgs(x, y)) < 1e-4
 
 
 def test_semantic_metrics():

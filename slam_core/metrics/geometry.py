@@ -46,14 +46,16 @@ def psnr(img: np.ndarray, ref: np.ndarray, max_val: float = 1.0) -> float:
 
 
 def ssim(img: np.ndarray, ref: np.ndarray, max_val: float = 1.0) -> float:
-    """SSIM (Wang et al. 2004): 11x11 Gaussian window, sigma 1.5, K1 0.01, K2 0.03, mean over channels."""
+    """SSIM as the 3DGS / MonoGS evaluation computes it (Wang et al. 2004): 11x11 Gaussian window,
+    sigma 1.5, K1 0.01, K2 0.03, zero padding at the borders (their conv2d's padding), the mean of the
+    map over pixels and channels."""
     from scipy.ndimage import gaussian_filter
 
     x, y = np.asarray(img, np.float64), np.asarray(ref, np.float64)
     if x.ndim == 2:
         x, y = x[..., None], y[..., None]
     c1, c2 = (0.01 * max_val) ** 2, (0.03 * max_val) ** 2
-    f = lambda a: gaussian_filter(a, sigma=(1.5, 1.5, 0), truncate=3.5, mode="reflect")  # noqa: E731 (11 taps)
+    f = lambda a: gaussian_filter(a, sigma=(1.5, 1.5, 0), truncate=3.5, mode="constant", cval=0.0)  # noqa: E731 (11 taps)
     mx, my = f(x), f(y)
     sxx, syy, sxy = f(x * x) - mx**2, f(y * y) - my**2, f(x * y) - mx * my
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx**2 + my**2 + c1) * (sxx + syy + c2))
