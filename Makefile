@@ -9,8 +9,9 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
-# libusb-1.0-0: open3d; libgomp1: OpenMP; g++: the rasterizer extension; X/GL client libraries: bpy.
-APT_PACKAGES := libusb-1.0-0 libgomp1 g++ libx11-6 libxrender1 libxxf86vm1 libxfixes3 libxi6 libxkbcommon0 libsm6 libgl1 libegl1
+# libusb-1.0-0: open3d; libgomp1: OpenMP; g++: the rasterizer extension; libfreeimage3: imageio's EXR reader
+# in the tests; X/GL client libraries: bpy.
+APT_PACKAGES := libusb-1.0-0 libgomp1 g++ libfreeimage3 libx11-6 libxrender1 libxxf86vm1 libxfixes3 libxi6 libxkbcommon0 libsm6 libgl1 libegl1
 STAMP  := $(VENV)/.installed
 # the compiled CPU rasterizer: built once at install time, imported later without any build tool
 EXT_SRC  := slam_core/raster/csrc/raster_cpu.cpp

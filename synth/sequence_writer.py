@@ -10,7 +10,7 @@ import numpy as np
 from slam_core.camera import PinholeCamera
 from slam_core.data.blendslam_format import FORMAT_NAME, FORMAT_VERSION, FRAME_FILES, frame_path, frame_stem
 from slam_core.io.atomic import atomic_path, write_json_atomic, write_text_atomic
-from slam_core.io.exr import write_exr
+from slam_core.io.exr import write_depth_exr, write_normal_exr
 from slam_core.io.images import write_png
 from slam_core.io.ply import write_ply
 from slam_core.io.tum import format_tum_lines
@@ -104,8 +104,8 @@ class SequenceWriter:
                 writer(tmp, arr)
 
         put("rgb", write_png, rgb)
-        put("depth", lambda p, a: write_exr(p, {"Z": a}), depth.astype(np.float32))
-        put("normal", lambda p, a: write_exr(p, {"N": a}), normal_cam.astype(np.float32))
+        put("depth", write_depth_exr, depth.astype(np.float32))
+        put("normal", write_normal_exr, normal_cam.astype(np.float32))
         put("instance", write_png, instance.astype(np.uint16))
         put("class", write_png, class_id.astype(np.uint16))
         if self.indoor:

@@ -65,3 +65,75 @@ def test_tum_roundtrip_quaternion_w_last_in_file(tmp_path):
     (tmp_path / "bad.txt").write_text("0.0 1 2 3\n")
     with pytest.raises(FormatError, match="expected 8 numbers"):
         read_tum(tmp_path / "bad.txt")
+
+
+_READ_BY_LIBRARIES = r"""
+import json, os, sys
+import numpy as np
+import cv2
+import imageio.v3 as iio
+import OpenEXR
+
+depth, normal = sys.argv[1], sys.argv[2]
+out = {}
+out["cv2_depth"] = cv2.imread(depth, cv2.IMREAD_UNCHANGED).tolist()
+out["cv2_normal_bgr"] = cv2.imread(normal, cv2.IMREAD_UNCHANGED).tolist()
+out["imageio_depth"] = iio.imread(depth, plugin="opencv", flags=cv2.IMREAD_UNCHANGED).tolist()
+out["imageio_normal"] = iio.imread(normal, plugin="opencv", flags=cv2.IMREAD_UNCHANGED).tolist()
+if os.environ.get("IMAGEIO_FREEIMAGE_LIB"):
+    out["freeimage_depth"] = iio.imread(depth, plugin="EXR-FI").tolist()
+    out["freeimage_normal"] = iio.imread(normal, plugin="EXR-FI").tolist()
+d, n = OpenEXR.File(depth).channels(), OpenEXR.File(normal, separate_channels=True).channels()
+out["openexr_depth_Y"], out["openexr_depth_Z"] = d["Y"].pixels.tolist(), d["Z"].pixels.tolist()
+out["openexr_normal"] = np.stack([n[c].pixels for c in "RGB"], -1).tolist()
+print(json.dumps(out))
+"""
+
+
+def test_sequence_exrs_read_correctly_by_opencv_imageio_and_openexr(tmp_path):
+    """The depth and normal EXRs a sequence holds, read by each library the way its users call it:
+    every one gets the metric depth and the normal's x y z (OpenCV in its B G R order)."""
+    import glob
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from slam_core.io.exr import read_depth_exr, read_normal_exr, write_depth_exr, write_normal_exr
+
+    rng = np.random.default_rng(2)
+    depth = rng.uniform(0.2, 80, (12, 17)).astype(np.float32)
+    depth[0, :4] = 0  # invalid (sky)
+    normal = rng.normal(size=(12, 17, 3)).astype(np.float32)
+    write_depth_exr(tmp_path / "d.exr", depth)
+    write_normal_exr(tmp_path / "n.exr", normal)
+    np.testing.assert_array_equal(read_depth_exr(tmp_path / "d.exr"), depth)
+    np.testing.assert_array_equal(read_normal_exr(tmp_path / "n.exr"), normal)
+    env = {**os.environ, "OPENCV_IO_ENABLE_OPENEXR": "1"}
+    fi = sorted(glob.glob("/usr/lib/*/libfreeimage.so*") + glob.glob("/usr/lib/libfreeimage.so*"))
+    if fi:  # the system FreeImage (libfreeimage3; the Makefile installs it)
+        env["IMAGEIO_FREEIMAGE_LIB"] = fi[0]
+    r = subprocess.run([sys.executable, "-c", _READ_BY_LIBRARIES, str(tmp_path / "d.exr"), str(tmp_path / "n.exr")],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    got = {k: np.array(v, np.float32) for k, v in json.loads(r.stdout.strip().splitlines()[-1]).items()}
+    for k in ("cv2_depth", "imageio_depth", "openexr_depth_Y", "openexr_depth_Z") + (("freeimage_depth",) if fi else ()):
+        np.testing.assert_array_equal(got[k], depth, err_msg=k)
+    np.testing.assert_array_equal(got["cv2_normal_bgr"][..., ::-1], normal)
+    for k in ("imageio_normal", "openexr_normal") + (("freeimage_normal",) if fi else ()):
+        np.testing.assert_array_equal(got[k], normal, err_msg=k)
+    assert fi or not os.environ.get("CI"), "libfreeimage3 is missing: make's system packages were not installed"
+
+
+def test_exrs_of_older_sequences_still_read(tmp_path):
+    from slam_core.io.exr import read_depth_exr, read_normal_exr
+
+    z = np.random.default_rng(0).uniform(0, 9, (6, 7)).astype(np.float32)
+    n = np.random.default_rng(1).normal(size=(6, 7, 3)).astype(np.float32)
+    write_exr(tmp_path / "z.exr", {"Z": z})
+    write_exr(tmp_path / "n.exr", {"N": n})
+    np.testing.assert_array_equal(read_depth_exr(tmp_path / "z.exr"), z)
+    np.testing.assert_array_equal(read_normal_exr(tmp_path / "n.exr"), n)
+    write_exr(tmp_path / "x.exr", {"D": z})
+    with pytest.raises(FormatError, match=r"x.exr: EXR has no channel 'Z' \(or 'Y'\)"):
+        read_depth_exr(tmp_path / "x.exr")

@@ -9,7 +9,7 @@ import numpy as np
 from slam_core.camera import PinholeCamera
 from slam_core.data.sequence import Frame, Sequence
 from slam_core.errors import DatasetError, FormatError
-from slam_core.io.exr import read_exr
+from slam_core.io.exr import read_depth_exr, read_normal_exr
 from slam_core.io.images import read_color, read_label_image
 from slam_core.io.ply import read_ply
 from slam_core.io.tum import read_json_file, read_tum
@@ -191,8 +191,8 @@ class BlendslamSequence(Sequence):
             raise IndexError(f"frame {i} out of range (sequence has {self._n})")
         i %= self._n
         rgb = self._read("rgb", i, read_color)  # grey frames are repeated into 3 channels, alpha dropped
-        depth = self._read("depth", i, lambda p: read_exr(p, "Z"))
-        normal = self._read("normal", i, lambda p: read_exr(p, "N"))
+        depth = self._read("depth", i, read_depth_exr)
+        normal = self._read("normal", i, read_normal_exr)
         inst = self._read("instance", i, read_label_image)
         cls = self._read("class", i, read_label_image)
         shape = (self.camera.height, self.camera.width)

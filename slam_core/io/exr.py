@@ -38,8 +38,35 @@ def read_exr_channels(path) -> dict[str, np.ndarray]:
     return out
 
 
-def read_exr(path, name: str) -> np.ndarray:
-    """One channel (or channel group such as ``N`` for ``N.X/N.Y/N.Z``) as float32."""
+#: A blendslam depth EXR holds the depth twice, losslessly compressed together: ``Y`` (the one grey
+#: channel OpenCV's imread, imageio and image viewers read) and ``Z`` (the depth-pass name of Blender
+#: and compositing tools). A normal EXR holds the camera-frame x y z as ``R G B`` (OpenCV returns them
+#: as B G R, as for any colour image; imageio as R G B). Sequences written before these layouts have
+#: depth in ``Z`` only and normals as ``N.R N.G N.B``: both are still read.
+DEPTH_CHANNELS = ("Z", "Y")
+NORMAL_CHANNELS = ("RGB", "N")
+
+
+def write_depth_exr(path, depth: np.ndarray) -> None:
+    d = np.asarray(depth, np.float32)
+    write_exr(path, {"Y": d, "Z": d})
+
+
+def write_normal_exr(path, normal: np.ndarray) -> None:
+    write_exr(path, {"RGB": np.asarray(normal, np.float32)})
+
+
+def read_depth_exr(path) -> np.ndarray:
+    return read_exr(path, DEPTH_CHANNELS)
+
+
+def read_normal_exr(path) -> np.ndarray:
+    return read_exr(path, NORMAL_CHANNELS)
+
+
+def read_exr(path, name) -> np.ndarray:
+    """One channel (or channel group such as ``N`` for ``N.X/N.Y/N.Z``) as float32; ``name`` may be
+    a tuple of names, the first one present is read."""
     import OpenEXR
 
     path = Path(path)
@@ -49,15 +76,18 @@ def read_exr(path, name: str) -> np.ndarray:
         with quiet_native_output():  # the OpenEXR library prints its own lines about corrupt files
             f = OpenEXR.File(str(path))
             chans = f.channels()
-            if name not in chans:
-                raise FormatError(f"{path}: EXR has no channel {name!r} (has {sorted(chans)})")
-            px = np.asarray(chans[name].pixels, dtype=np.float32)
+            names = (name,) if isinstance(name, str) else tuple(name)
+            found = next((n for n in names if n in chans), None)
+            if found is None:
+                alt = "".join(f" (or {n!r})" for n in names[1:])
+                raise FormatError(f"{path}: EXR has no channel {names[0]!r}{alt} (has {sorted(chans)})")
+            px = np.asarray(chans[found].pixels, dtype=np.float32)
     except FormatError:
         raise
     except Exception as e:
         raise FormatError(f"{path}: unreadable EXR ({_one_line(e)})") from None
     if px.ndim not in (2, 3):
-        raise FormatError(f"{path}: EXR channel {name!r} has shape {px.shape}")
+        raise FormatError(f"{path}: EXR channel {found!r} has shape {px.shape}")
     return px
 
 
