@@ -39,7 +39,7 @@ $(STAMP): pyproject.toml
 	$(PIP) install -q --upgrade pip
 	# the CPU build of torch first (a plain 'torch' would pull a multi-GB CUDA build)
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[test]"
+	$(PIP) install -q -e ".[synth,query,ray,test]"
 	@touch $(STAMP)
 
 $(EXT_INFO): $(STAMP) $(EXT_SRC)

@@ -131,6 +131,17 @@ def _remove_leftovers(out: Path) -> None:
         p.unlink(missing_ok=True)
 
 
+def require_bpy() -> None:
+    """Rendering needs Blender's Python module (the ``synth`` extra); a base install says so in one line."""
+    import importlib.util
+
+    from synth.config import GenerateError
+
+    if importlib.util.find_spec("bpy") is None:
+        raise GenerateError("rendering a sequence needs Blender's bpy module: pip install 'blendslam[synth]' "
+                            "(bpy 5.0.1, Python 3.11), or run synth/generate_script.py inside blender -b")
+
+
 def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = True,
              on_frame: Callable[[int], None] | None = None, threads: int = 0, force: bool = False) -> GenerateResult:
     """Generate (or, with ``resume``, finish) the sequence ``cfg`` in folder ``out``.
@@ -144,6 +155,7 @@ def generate(cfg: GenerateConfig, out, resume: bool = False, progress: bool = Tr
     out = Path(out)
     params = cfg.to_dict()
     layout, camera, traj = plan(cfg)  # a bad configuration fails before the folder is touched
+    require_bpy()
     with OutputFolder(out, "sequence", force=force, resume=resume, info={"kind_of_scene": cfg.kind},
                       explain=lambda p: _what_is_there(p, params, cfg.kind)) as od:
         start = _resume_point(out, params, cfg.kind, od)

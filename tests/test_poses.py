@@ -134,7 +134,7 @@ def test_each_status_is_counted_lost_or_not(status, lost, tmp_path):
         def __len__(self):
             return 1
 
-        def save_ply(self, p):
+        def save_ply(self, p, sh_degree=0):
             p.write_text("ply")
 
         def save_state(self, p):

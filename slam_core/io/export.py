@@ -405,7 +405,7 @@ def export(src, fmt: str, out, data=None, align: str = "none", every: int = 1, m
             res = write_kitti(source, out, bar, name=kitti_name)
         else:
             res = write_tum(source, out, bar)
-        if res.get("skipped_no_pose"):
+        if res.get("skipped_no_pose") and source.run is None:  # a run's notes already count its frames
             source.notes.append(f"{res['skipped_no_pose']} frames without a pose left out")
         res.update({"format": fmt, "source": str(src), "out": str(out), "poses": source.poses,
                     "points": res.get("points", 0), "notes": source.notes})

@@ -16,6 +16,14 @@ def _features(cfg: MonoEMConfig, seq):
 
     generated = isinstance(seq, BlendslamSequence)
     feats_spec = cfg.features if cfg.features != "auto" else ("labels" if generated else "none")
+    if cfg.features == "auto" and feats_spec == "labels":
+        from slam_core.features import QUERY_EXTRA, text_encoder_available
+
+        if not text_encoder_available():  # a base install: the run goes on without text features, and says so
+            import sys
+
+            print(f"note: features auto -> none ({QUERY_EXTRA})", file=sys.stderr)
+            feats_spec = "none"
     if feats_spec == "labels":
         from slam_core.features import LabelFeatures
 
