@@ -19,7 +19,7 @@ EXT_INFO := slam_core/raster/_build/build_info.json
 APT_INSTALL = if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \
   $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq
 
-.PHONY: demo test test-fresh system-deps venv clean
+.PHONY: demo test test-fresh test-blender system-deps venv clean
 
 system-deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -55,6 +55,10 @@ test: $(EXT_INFO)
 
 test-fresh:
 	bash .ci/fresh-machine
+
+# the add-on in a real Blender 4.3.2 (a Debian 13 root): install, blender -b regression, import, Run SLAM, screenshot
+test-blender: $(EXT_INFO)
+	bash .ci/real-blender
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache slam_core/raster/_build

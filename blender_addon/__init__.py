@@ -15,6 +15,8 @@ def register():
     for cls in _CLASSES:
         bpy.utils.register_class(cls)
     props.register_props()
+    bpy.types.TOPBAR_MT_file_import.append(ops.menu_import)
+    bpy.types.TOPBAR_MT_file_export.append(ops.menu_export)
 
 
 def unregister():
@@ -23,6 +25,8 @@ def unregister():
     if jobs.current is not None:
         jobs.current.cancel()
         jobs.current = None
+    bpy.types.TOPBAR_MT_file_import.remove(ops.menu_import)
+    bpy.types.TOPBAR_MT_file_export.remove(ops.menu_export)
     props.unregister_props()
     for cls in reversed(_CLASSES):
         bpy.utils.unregister_class(cls)

@@ -25,6 +25,12 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    """The inverse of ``srgb_to_linear``."""
+    c = np.clip(np.asarray(c, np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
+
+
 def rgba(rgb_linear: np.ndarray) -> np.ndarray:
     """[N, 3] -> flat [N * 4] float32 with alpha 1 (what FLOAT_COLOR ``foreach_set('color')`` takes)."""
     out = np.ones((len(rgb_linear), 4), np.float32)

@@ -33,11 +33,27 @@ def _redraw(context) -> None:
                 area.tag_redraw()
 
 
+def _idle() -> bool:
+    return jobs.current is None or jobs.current.done
+
+
 class JobOperator:
     """Mixin: ``make_job(context)`` builds the Job, ``finish(context, job)`` uses its result (main thread)
-    and returns the report line."""
+    and returns the report line. ``poll``: greyed out while another job runs, and while ``needs`` (a
+    scene property) is empty."""
 
     _timer = None
+    needs: tuple = ()  # (property of scene.blendslam, what to tell the user)
+
+    @classmethod
+    def poll(cls, context):
+        if not _idle():
+            cls.poll_message_set(f"another blendslam job is running ({jobs.current.title})")
+            return False
+        if cls.needs and not getattr(context.scene.blendslam, cls.needs[0], "").strip():
+            cls.poll_message_set(cls.needs[1])
+            return False
+        return True
 
     def make_job(self, context) -> jobs.Job:
         raise NotImplementedError
@@ -152,6 +168,7 @@ class BLENDSLAM_OT_generate(JobOperator, bpy.types.Operator):
 
     bl_idname = "blendslam.generate"
     bl_label = "Generate"
+    bl_options = {"REGISTER"}
 
     def make_job(self, context):
         s = context.scene.blendslam
@@ -171,6 +188,8 @@ class BLENDSLAM_OT_run_slam(_ImportsRun, bpy.types.Operator):
 
     bl_idname = "blendslam.run_slam"
     bl_label = "Run SLAM"
+    bl_options = {"REGISTER", "UNDO"}
+    needs = ("sequence", "choose a sequence folder")
 
     def make_job(self, context):
         s = context.scene.blendslam
@@ -199,6 +218,8 @@ class BLENDSLAM_OT_import_map(_ImportOperator, bpy.types.Operator):
 
     bl_idname = "blendslam.import_map"
     bl_label = "Import map"
+    bl_options = {"REGISTER", "UNDO"}
+    needs = ("run", "choose a run folder to import")
     parts = ("map",)
 
 
@@ -207,6 +228,8 @@ class BLENDSLAM_OT_import_trajectory(_ImportOperator, bpy.types.Operator):
 
     bl_idname = "blendslam.import_trajectory"
     bl_label = "Import trajectory"
+    bl_options = {"REGISTER", "UNDO"}
+    needs = ("run", "choose a run folder to import")
     parts = ("trajectory", "gt")
 
 
@@ -236,6 +259,8 @@ class BLENDSLAM_OT_query(_ColoursMap, bpy.types.Operator):
 
     bl_idname = "blendslam.query"
     bl_label = "Query"
+    bl_options = {"REGISTER", "UNDO"}
+    needs = ("query", "type a query")
 
     def make_job(self, context):
         s = context.scene.blendslam
@@ -257,6 +282,8 @@ class BLENDSLAM_OT_classes(_ColoursMap, bpy.types.Operator):
 
     bl_idname = "blendslam.classes"
     bl_label = "Class view"
+    bl_options = {"REGISTER", "UNDO"}
+    needs = ("run", "import a run's map first")
 
     def make_job(self, context):
         self._names = [n.strip() for n in context.scene.blendslam.classes.split(",") if n.strip()]
@@ -285,6 +312,15 @@ class BLENDSLAM_OT_reset_colors(bpy.types.Operator):
 
     bl_idname = "blendslam.reset_colors"
     bl_label = "Map colours"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        s = context.scene.blendslam
+        if not s.run.strip() or not run_objects(str(_folder(s.run)), "map"):
+            cls.poll_message_set("import a run's map first")
+            return False
+        return True
 
     def execute(self, context):
         try:
@@ -314,6 +350,8 @@ class BLENDSLAM_OT_bench(JobOperator, bpy.types.Operator):
 
     bl_idname = "blendslam.bench"
     bl_label = "Run Benchmark"
+    bl_options = {"REGISTER"}
+    needs = ("bench_suite", "choose a suite: smoke, indoor, outdoor or a .toml file")
 
     def make_job(self, context):
         s = context.scene.blendslam
@@ -340,6 +378,7 @@ class BLENDSLAM_OT_open_report(bpy.types.Operator):
 
     bl_idname = "blendslam.open_report"
     bl_label = "Open Report"
+    bl_options = {"REGISTER"}
 
     @classmethod
     def poll(cls, context):
@@ -359,6 +398,14 @@ class BLENDSLAM_OT_cancel(bpy.types.Operator):
 
     bl_idname = "blendslam.cancel"
     bl_label = "Cancel"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        if _idle():
+            cls.poll_message_set("no blendslam job is running")
+            return False
+        return True
 
     def execute(self, context):
         if jobs.current is None or jobs.current.done:
@@ -368,6 +415,153 @@ class BLENDSLAM_OT_cancel(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class BLENDSLAM_OT_import_ply(_ImportsRun, bpy.types.Operator):
+    """Import a 3D Gaussian Splatting PLY (INRIA layout, or SuperSplat's compressed one) as a map"""
+
+    bl_idname = "blendslam.import_ply"
+    bl_label = "3D Gaussian Splat (.ply)"
+    bl_options = {"REGISTER", "UNDO"}
+    parts = ("map",)
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    filter_glob: bpy.props.StringProperty(default="*.ply", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        if self.filepath:  # dropped on the 3D view (the file handler sets it)
+            return self.execute(context)
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def make_job(self, context):
+        path = Path(bpy.path.abspath(self.filepath)) if self.filepath else None
+        if path is None or not path.is_file():
+            raise ImportFailure(f"PLY file '{self.filepath}' not found")
+        self._tmp = tempfile.mkdtemp(prefix="blendslam_")
+        self._bundle = Path(self._tmp) / "bundle.npz"
+        argv = [*_cli(context), "blender", "export", "--run", path, "--out", self._bundle]
+        return jobs.Job("import ply", [jobs.Step(argv, "reading the PLY", 0.1)])
+
+
+def map_arrays(obj) -> dict:
+    """A blendslam map object's Gaussians in world coordinates (its transform applied: moved, rotated or
+    uniformly scaled maps export where they are shown), colours back to sRGB."""
+    from .build import linear_to_srgb
+
+    me = obj.data
+    n = len(me.vertices)
+    need = {"scale": 3, "rotation": 4, "color": 4, "opacity": 1}
+    missing = [k for k in need if k not in me.attributes]
+    if missing:
+        raise ImportFailure(f"{obj.name}: not a blendslam Gaussian map (no {', '.join(missing)} attribute)")
+
+    def get(name, width):
+        a = me.attributes[name]
+        field = {"FLOAT_VECTOR": "vector", "QUATERNION": "value", "FLOAT_COLOR": "color", "FLOAT": "value",
+                 "INT": "value"}[a.data_type]
+        buf = np.empty(n * width, np.int32 if a.data_type == "INT" else np.float32)
+        a.data.foreach_get(field, buf)
+        return buf.reshape(n, width) if width > 1 else buf
+
+    co = np.empty(n * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    M = np.array(obj.matrix_world, np.float64)
+    A = M[:3, :3]
+    s = np.cbrt(np.linalg.det(A))
+    if s <= 0 or np.abs(A.T @ A - s * s * np.eye(3)).max() > 1e-4 * s * s:
+        raise ImportFailure(f"{obj.name}: apply or clear its non-uniform scale (or mirror) before exporting")
+    R = A / s
+    from mathutils import Matrix
+
+    qr = np.array(Matrix(R.tolist()).to_quaternion())  # w, x, y, z
+    q = get("rotation", 4).astype(np.float64)
+    w1, x1, y1, z1 = qr
+    w2, x2, y2, z2 = q.T
+    rot = np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                    w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], 1)
+    out = {"means": co.reshape(n, 3) @ A.T + M[:3, 3], "scales": get("scale", 3) * s, "rotations": rot,
+           "colors": linear_to_srgb(get("color", 4)[:, :3]), "opacities": get("opacity", 1)}
+    if "class_id" in me.attributes:
+        out["class_ids"] = get("class_id", 1)
+    return out
+
+
+def _active_map(context):
+    obj = context.active_object
+    return obj if obj is not None and obj.get("blendslam_part") == "map" and obj.type == "MESH" else None
+
+
+class BLENDSLAM_OT_export_ply(JobOperator, bpy.types.Operator):
+    """Export the active blendslam map (after deleting or cropping Gaussians) as a 3DGS PLY the core loads"""
+
+    bl_idname = "blendslam.export_ply"
+    bl_label = "3D Gaussian Splat (.ply)"
+    bl_options = {"REGISTER"}
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    filter_glob: bpy.props.StringProperty(default="*.ply", options={"HIDDEN"})
+    sh_degree: bpy.props.IntProperty(name="SH degree", default=0, min=0, max=3,
+                                     description="0: colour only; 3 pads f_rest for the INRIA 3DGS code")
+
+    @classmethod
+    def poll(cls, context):
+        if not JobOperator.poll.__func__(cls, context):
+            return False
+        if _active_map(context) is None:
+            cls.poll_message_set("select an imported blendslam map")
+            return False
+        return True
+
+    def invoke(self, context, event):
+        if not self.filepath:
+            self.filepath = bpy.path.clean_name(_active_map(context).name) + ".ply"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def make_job(self, context):
+        obj = _active_map(context)
+        if obj is None:
+            raise ImportFailure("select an imported blendslam map to export")
+        if not self.filepath:
+            raise ImportFailure("choose the .ply to write")
+        self._out = Path(bpy.path.abspath(self.filepath))
+        if self._out.suffix.lower() != ".ply":
+            self._out = self._out.with_suffix(".ply")
+        self._tmp = tempfile.mkdtemp(prefix="blendslam_")
+        bundle = Path(self._tmp) / "map.npz"
+        np.savez(bundle, **map_arrays(obj))
+        argv = [*_cli(context), "blender", "ply", "--bundle", bundle, "--out", self._out, "--sh-degree", self.sh_degree]
+        return jobs.Job("export ply", [jobs.Step(argv, "writing the PLY")])
+
+    def finish(self, context, job):
+        line = next((ln for ln in reversed(job.stdout) if ln.startswith("wrote ")), f"wrote {self._out}")
+        return line
+
+    def cleanup(self):
+        if getattr(self, "_tmp", None):
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+
+class BLENDSLAM_FH_ply(bpy.types.FileHandler):
+    """Drop a .ply on the 3D view: import it as a Gaussian map"""
+
+    bl_idname = "BLENDSLAM_FH_ply"
+    bl_label = "3D Gaussian Splat"
+    bl_import_operator = "blendslam.import_ply"
+    bl_file_extensions = ".ply"
+
+    @classmethod
+    def poll_drop(cls, context):
+        return context.area is not None and context.area.type == "VIEW_3D"
+
+
+def menu_import(self, context):
+    self.layout.operator(BLENDSLAM_OT_import_ply.bl_idname, text="3D Gaussian Splat (.ply)")
+
+
+def menu_export(self, context):
+    self.layout.operator(BLENDSLAM_OT_export_ply.bl_idname, text="3D Gaussian Splat (.ply)")
+
+
 classes = (BLENDSLAM_OT_generate, BLENDSLAM_OT_run_slam, BLENDSLAM_OT_import_map, BLENDSLAM_OT_import_trajectory,
            BLENDSLAM_OT_query, BLENDSLAM_OT_classes, BLENDSLAM_OT_reset_colors, BLENDSLAM_OT_bench,
-           BLENDSLAM_OT_open_report, BLENDSLAM_OT_cancel)
+           BLENDSLAM_OT_open_report, BLENDSLAM_OT_cancel, BLENDSLAM_OT_import_ply, BLENDSLAM_OT_export_ply,
+           BLENDSLAM_FH_ply)

@@ -119,11 +119,12 @@ def _alignment(run: Path, seq, stamps: np.ndarray, T_est: np.ndarray) -> tuple[n
     return M, kind
 
 
-def _map_arrays(run: Path) -> dict:
-    """The run's Gaussian map as float32 / int32 arrays (every value finite, or a FormatError)."""
+def _map_arrays(run: Path, map_p: Path | None = None) -> dict:
+    """The run's Gaussian map (or the PLY ``map_p``) as float32 / int32 arrays (every value finite, or a
+    FormatError)."""
     from slam_core.gaussians import GaussianMap
 
-    map_p = run / "map.ply"
+    map_p = map_p or run / "map.ply"
     if not map_p.is_file():
         raise BlendslamError(f"{run}: no map.ply (not a finished run folder)")
     try:
@@ -177,14 +178,65 @@ def _scene_points(seq, max_scene_points: int) -> tuple[dict, float]:
             float(1.0 / np.sqrt(density)))
 
 
+def _ply_bundle(path: Path) -> dict:
+    """A bare 3DGS PLY (any INRIA-layout file, or SuperSplat's compressed one) as a map-only bundle."""
+    out = _map_arrays(path.parent, path)
+    info = {"run": str(path.resolve()), "name": path.stem, "data": None, "system": None, "baseline": None,
+            "kind": None, "has_gt": False, "camera": None, "alignment": "none", "fps": None, "class_names": {},
+            "messages": [], "metrics": {}, "gaussians": int(len(out["means"])), "source": "ply"}
+    out.update(frame_ids=np.zeros(0, np.int32), T_world_cam=np.zeros((0, 4, 4)), camera_matrix_world=np.zeros((0, 4, 4)),
+               keyframe_rows=np.zeros(0, np.int32), frustums=np.zeros((0, 5, 3)), alignment=np.eye(4),
+               gt_frame_ids=np.zeros(0, np.int32), gt_positions=np.zeros((0, 3)), gt_camera_matrix_world=np.zeros((0, 4, 4)))
+    out["info"] = np.array(json.dumps(info))
+    out["__format__"] = np.array(BUNDLE_FORMAT)
+    out["__version__"] = np.array(BUNDLE_VERSION)
+    return out
+
+
+def ply_from_map_bundle(bundle_path, out, sh_degree: int = 0) -> int:
+    """The Gaussians the add-on exported (``means scales rotations colors opacities [class_ids]`` in an
+    .npz, world coordinates, colours sRGB) as a map PLY the core loads; returns how many."""
+    import torch
+
+    from slam_core.gaussians import GaussianMap
+    from slam_core.io.atomic import atomic_path
+
+    bundle_path = Path(bundle_path)
+    try:
+        z = np.load(bundle_path)
+        arrays = {k: np.asarray(z[k], np.float64) for k in ("means", "scales", "rotations", "colors", "opacities")}
+        cid = np.asarray(z["class_ids"], np.int64) if "class_ids" in z.files else None
+    except (OSError, ValueError, KeyError) as e:
+        raise FormatError(f"{bundle_path}: not a map bundle from the add-on ({e})") from None
+    n = len(arrays["means"])
+    shapes = {"means": (n, 3), "scales": (n, 3), "rotations": (n, 4), "colors": (n, 3), "opacities": (n,)}
+    for k, shape in shapes.items():
+        if arrays[k].shape != shape or not np.isfinite(arrays[k]).all():
+            raise FormatError(f"{bundle_path}: {k} must be finite with shape {shape}, got {arrays[k].shape}")
+    if (arrays["scales"] <= 0).any() or (np.linalg.norm(arrays["rotations"], axis=1) < 1e-8).any():
+        raise FormatError(f"{bundle_path}: Gaussians with a scale <= 0 or a zero rotation")
+    t = lambda k: torch.tensor(arrays[k], dtype=torch.float32)  # noqa: E731
+    gm = GaussianMap.create(t("means"), scales=t("scales"), rotations=t("rotations"),
+                            colors=t("colors").clamp(0, 1), opacities=t("opacities").clamp(1e-6, 1 - 1e-6),
+                            class_ids=torch.tensor(cid) if cid is not None else None)
+    with atomic_path(Path(out)) as tmp:
+        gm.save_ply(tmp, sh_degree=sh_degree)
+    return n
+
+
 def export_bundle(run, data=None, scene_points: bool = False, max_scene_points: int = 400_000,
                   frustum_depth: float | None = None) -> dict:
-    """The arrays the add-on imports (see the module docstring). Raises BlendslamError with one line."""
+    """The arrays the add-on imports (see the module docstring); ``run`` may also be a bare .ply file
+    (the map alone). Raises BlendslamError with one line."""
     from slam_core.data import open_sequence
 
     from slam_core.io.outdir import require_complete
 
     run = Path(run)
+    if run.suffix.lower() == ".ply":
+        if not run.is_file():
+            raise BlendslamError(f"{run}: PLY file not found")
+        return _ply_bundle(run)
     require_complete(run, "run")
     out = _map_arrays(run)
     cfg = {}

@@ -40,11 +40,15 @@ def add_parsers(sub) -> None:
     i.add_argument("--no-scene-points", dest="scene_points", action="store_false",
                    help="leave out the ground-truth surface samples")
     i.add_argument("--json", action="store_true", help="print one JSON object as the last line")
-    e = bsub.add_parser("export", help="a run as the array bundle the add-on imports (.npz)")
-    e.add_argument("--run", required=True)
+    e = bsub.add_parser("export", help="a run (or a bare 3DGS .ply) as the array bundle the add-on imports (.npz)")
+    e.add_argument("--run", required=True, help="a run folder, or a .ply Gaussian map")
     e.add_argument("--data", default=None)
     e.add_argument("--out", required=True, help="the .npz to write")
     e.add_argument("--scene-points", action="store_true", help="include the ground-truth surface samples")
+    y = bsub.add_parser("ply", help="the Gaussians the add-on exported (.npz) as a map PLY the core loads")
+    y.add_argument("--bundle", required=True, help="the add-on's .npz (means scales rotations colors opacities)")
+    y.add_argument("--out", required=True, help="the .ply to write")
+    y.add_argument("--sh-degree", type=int, choices=[0, 1, 2, 3], default=0, help="SH degree (default 0)")
 
 
 def blender_ext_script() -> Path:
@@ -118,6 +122,12 @@ def main(a) -> int:
 
         p = write_bundle(export_bundle(a.run, a.data, scene_points=a.scene_points), a.out)
         print(f"bundle: {p}")
+        return 0
+    if a.blender_command == "ply":
+        from blendslam.blender_bundle import ply_from_map_bundle
+
+        n = ply_from_map_bundle(a.bundle, a.out, sh_degree=a.sh_degree)
+        print(f"wrote {n} Gaussians to {a.out}")
         return 0
     from blender_addon.bundle import BundleError
     from blender_addon.importers import ImportFailure

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -581,3 +582,75 @@ def test_benchmark_box_runs_a_suite_and_records_its_report(addon_zip, tmp_path):
     assert res["report"] == str(out / "report.html") and (out / "report.html").is_file()
     assert "1 of 1 jobs done" in res["status"] and res["open"] == ["FINISHED"], res
     assert len(list((out / "results").glob("*.json"))) == 1
+
+
+PLY_SCRIPT = r"""
+import json, sys
+import bpy, addon_utils, bmesh
+zip_path, ply, out_ply = sys.argv[1:4]
+bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+addon_utils.enable("bl_ext.user_default.blendslam", default_set=True)
+T = bpy.types
+out = {"menus": [[f.__name__ for f in getattr(m.draw, "_draw_funcs", [])] for m in (T.TOPBAR_MT_file_import, T.TOPBAR_MT_file_export)],
+       "file_handler": [T.BLENDSLAM_FH_ply.bl_import_operator, T.BLENDSLAM_FH_ply.bl_file_extensions],
+       "options": {c.bl_idname: sorted(c.bl_options) for c in T.Operator.__subclasses__() if c.__name__.startswith("BLENDSLAM_OT_")},
+       "poll_idle": {"cancel": bpy.ops.blendslam.cancel.poll(), "export_ply": bpy.ops.blendslam.export_ply.poll(),
+                     "import_map": bpy.ops.blendslam.import_map.poll(), "run_slam": bpy.ops.blendslam.run_slam.poll(),
+                     "generate": bpy.ops.blendslam.generate.poll(), "import_ply": bpy.ops.blendslam.import_ply.poll()}}
+out["import"] = sorted(bpy.ops.blendslam.import_ply(filepath=ply))
+m = next(o for o in bpy.data.objects if o.get("blendslam_part") == "map")
+out["imported"] = len(m.data.vertices)
+bm = bmesh.new(); bm.from_mesh(m.data)
+bm.verts.ensure_lookup_table()
+bmesh.ops.delete(bm, geom=[v for v in bm.verts if v.index % 3 == 0], context="VERTS")  # the user crops the map
+bm.to_mesh(m.data); bm.free()
+m.parent.location = (1.0, 2.0, 3.0)  # and moves it
+bpy.context.view_layer.update()
+bpy.context.view_layer.objects.active = m
+out["poll_map_active"] = bpy.ops.blendslam.export_ply.poll()
+out["export"] = sorted(bpy.ops.blendslam.export_ply(filepath=out_ply))
+out["kept"] = len(m.data.vertices)
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_ply_import_menu_drop_crop_and_export_back(addon_zip, synthetic_run, tmp_path):
+    """File > Import > 3D Gaussian Splat (.ply) on a bare PLY (no run folder), Gaussians deleted and the map
+    moved in Blender, File > Export back to a PLY that the core loads: the kept Gaussians, where they are
+    shown; poll() and undo flags on every operator; the drop handler."""
+    import torch
+
+    from slam_core.gaussians import GaussianMap
+
+    run, truth = synthetic_run
+    bare = tmp_path / "splat.ply"
+    shutil.copy(run / "map.ply", bare)  # a PLY on its own, away from its run
+    script = tmp_path / "ply.py"
+    script.write_text(PLY_SCRIPT)
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender_user"), "HOME": str(tmp_path)}
+    p = subprocess.run([sys.executable, str(script), str(addon_zip), str(bare), str(tmp_path / "out.ply")],
+                       capture_output=True, text=True, env=env, timeout=300)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, p.stdout[-2000:] + p.stderr[-2000:]
+    out = json.loads(line[7:])
+    assert "menu_import" in out["menus"][0] and "menu_export" in out["menus"][1]
+    assert out["file_handler"] == ["blendslam.import_ply", ".ply"]
+    changes_scene = {"blendslam.import_map", "blendslam.import_trajectory", "blendslam.run_slam", "blendslam.query",
+                     "blendslam.classes", "blendslam.reset_colors", "blendslam.import_ply"}
+    assert all("REGISTER" in o for o in out["options"].values()) and len(out["options"]) == 12
+    assert all("UNDO" in out["options"][k] for k in changes_scene)
+    # idle, nothing chosen: nothing to cancel, no map to export, no run / sequence; generate and import_ply can go
+    assert out["poll_idle"] == {"cancel": False, "export_ply": False, "import_map": False, "run_slam": False,
+                                "generate": True, "import_ply": True}
+    assert out["import"] == ["FINISHED"] and out["imported"] == truth["n"]
+    assert out["poll_map_active"] and out["export"] == ["FINISHED"]
+    src, back = GaussianMap.load_ply(bare), GaussianMap.load_ply(tmp_path / "out.ply")
+    keep = torch.tensor([i % 3 != 0 for i in range(len(src))])
+    assert len(back) == out["kept"] == int(keep.sum())
+    torch.testing.assert_close(back.means, src.means[keep] + torch.tensor([1.0, 2.0, 3.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(back.scales, src.scales[keep], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(back.opacities, src.opacities[keep], atol=1e-5, rtol=0)
+    torch.testing.assert_close(back.colors, src.colors[keep], atol=2e-3, rtol=0)  # through linear float colours
+    dots = (back.rotations * src.rotations[keep]).sum(1).abs() / src.rotations[keep].norm(dim=1)
+    assert float(dots.min()) > 1 - 1e-5
+    assert torch.equal(back.class_ids, src.class_ids[keep])
