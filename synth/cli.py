@@ -31,6 +31,7 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out")
     p.add_argument("--force", action="store_true", help="replace what --out holds (a finished or interrupted sequence)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print one JSON object (frames, frames/s, scene points) last")
 
 
 def config_from_args(a):
@@ -53,6 +54,11 @@ def run_generate(a) -> int:
         raise BlendslamError("--force and --resume exclude each other")
     res = generate(cfg, a.out, resume=a.resume, progress=not a.quiet, threads=a.threads, force=a.force)
     print(f"wrote {res.frames} frames to {res.out} ({res.fps_render:.2f} frames/s)")
+    if getattr(a, "json", False):
+        import json
+
+        print(json.dumps({"out": str(res.out), "frames": res.frames, "complete": res.complete,
+                          "frames_per_s": res.fps_render, "scene_points": res.scene_points}))
     return 0
 
 

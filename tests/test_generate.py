@@ -286,3 +286,13 @@ def test_ctrl_c_leaves_a_resumable_folder(tmp_path):
     assert r.returncode == 0, r.stderr
     seq = BlendslamSequence(out)
     assert len(seq) == 300 and not list(out.glob(".render_*"))
+
+
+def test_generate_json_reports_what_it_wrote(tmp_path):
+    out = tmp_path / "seq"
+    p = subprocess.run([sys.executable, "-m", "blendslam", "generate", "indoor", "--frames", "2", "--resolution", "32x24",
+                        "--samples", "1", "--no-denoise", "--quiet", "--json", "--out", str(out)], cwd=ROOT,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res["frames"] == 2 and res["complete"] and res["scene_points"] == json.loads((out / "meta.json").read_text())["scene_points"]
