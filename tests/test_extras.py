@@ -39,3 +39,21 @@ def test_monoem_features_without_the_query_extra(monkeypatch, tiny_room):
 def test_version_names_what_is_missing():
     p = run_cli("--version", timeout=120)
     assert p.returncode == 0 and "bpy" in p.stdout
+
+
+def test_the_wheel_carries_what_an_installed_package_needs(tmp_path):
+    """A non-editable install (pip install .) builds the rasterizer from the installed package and the
+    add-on zip from the installed add-on: the wheel must hold the C++ source, the manifest and the suites."""
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                        str(tmp_path), str(root)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    names = zipfile.ZipFile(next(tmp_path.glob("blendslam-*.whl"))).namelist()
+    assert "slam_core/raster/csrc/raster_cpu.cpp" in names and "blender_addon/blender_manifest.toml" in names
+    assert {f"blendslam-0.1.0.data/data/share/blendslam/suites/{s}.toml" for s in ("smoke", "indoor", "outdoor")} <= set(names)
+    assert not any("_build/" in n for n in names)  # the compiled module is per machine, never shipped
