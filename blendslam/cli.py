@@ -114,6 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     xp.add_argument("--force", action="store_true", help="replace a finished export folder whole")
     xp.add_argument("--quiet", action="store_true")
     xp.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    u = sub.add_parser("imu", help="simulate an IMU from a sequence's ground-truth trajectory into SEQ/imu0 (EuRoC CSV, Kalibr yaml)")
+    u.add_argument("data", help="sequence folder (any kind with ground-truth poses)")
+    u.add_argument("--rate", type=_float_in(0.0, 1e5, low_open=True), default=200.0, help="samples per second (default 200)")
+    u.add_argument("--seed", type=int, default=0)
+    u.add_argument("--noise-scale", type=_float_in(0.0, 1e3), default=1.0,
+                   help="times the EuRoC ADIS16448 noise densities and random walks (0: noise-free; default 1)")
+    u.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     v = sub.add_parser("eval", help="evaluate a run folder against its sequence (writes metrics.json and plots)")
     v.add_argument("--run", required=True, help="run folder (docs/run-format.md)")
     v.add_argument("--data", required=True, help="the sequence the run was made on")
@@ -412,6 +419,22 @@ def _eval_run(a) -> int:
     return 0
 
 
+def _imu(a) -> int:
+    from synth.imu import EUROC_NOISE, ImuConfig, ImuError, imu_for_sequence
+
+    cfg = ImuConfig(rate=a.rate, seed=a.seed, **{k: v * a.noise_scale for k, v in EUROC_NOISE.items()})
+    try:
+        d = imu_for_sequence(a.data, cfg)
+    except ImuError as e:
+        raise BlendslamError(str(e)) from None
+    print(f"wrote a simulated IMU: {len(d.t)} samples at {a.rate:g} Hz over {d.t[-1] - d.t[0]:.2f} s to "
+          f"{Path(a.data) / 'imu0'}")
+    if a.json:
+        print(json.dumps({"samples": len(d.t), "rate": a.rate, "duration_s": float(d.t[-1] - d.t[0]),
+                          "out": str(Path(a.data) / "imu0"), **cfg.noise(), "seed": a.seed}))
+    return 0
+
+
 def _export(a) -> int:
     from slam_core.io.export import export
 
@@ -493,6 +516,8 @@ def main(argv=None) -> int:
             return _eval_run(a)
         if a.command == "export":
             return _export(a)
+        if a.command == "imu":
+            return _imu(a)
         if a.command == "export-prior":
             return _export_prior(a)
         if a.command == "eval-traj":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from slam_core.errors import BlendslamError, error_line
 
@@ -32,6 +33,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace what --out holds (a finished or interrupted sequence)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object (frames, frames/s, scene points) last")
+    p.add_argument("--imu", type=float, default=None, metavar="HZ",
+                   help="also write a simulated IMU at HZ (e.g. 200) into imu0/ (blendslam imu SEQ does it later)")
 
 
 def config_from_args(a):
@@ -52,8 +55,15 @@ def run_generate(a) -> int:
         raise GenerateError(f"--threads must be >= 0 (0 = all cores), got {a.threads}")
     if a.force and a.resume:
         raise BlendslamError("--force and --resume exclude each other")
+    if a.imu is not None and not a.imu > 0:
+        raise GenerateError(f"--imu takes a rate in Hz > 0, got {a.imu}")
     res = generate(cfg, a.out, resume=a.resume, progress=not a.quiet, threads=a.threads, force=a.force)
     print(f"wrote {res.frames} frames to {res.out} ({res.fps_render:.2f} frames/s)")
+    if a.imu is not None:
+        from synth.imu import ImuConfig, imu_for_sequence
+
+        d = imu_for_sequence(res.out, ImuConfig(rate=a.imu, seed=cfg.seed))
+        print(f"wrote a simulated IMU: {len(d.t)} samples at {a.imu:g} Hz to {Path(res.out) / 'imu0'}")
     if getattr(a, "json", False):
         import json
 
