@@ -4,6 +4,9 @@
   furniture (look-at targets that change every few seconds, blended smoothly), with walking bob and
   small band-limited jitter of position and orientation.
 * ``orbit`` (indoor): circles the room centre looking at it, at the largest clear radius.
+* ``loop`` (indoor): walks a closed, collision-free loop through free floor once and a tenth, looking
+  ahead and outwards, so the last frames revisit the start (the same places, seen the same way): a
+  loop closure in the data.
 * ``drive`` / ``drive-turn`` (outdoor): follows the right-hand lane at 5-12 m/s with lane-keeping
   sway, slowing for the sharp turn when there is one.
 
@@ -21,7 +24,7 @@ from slam_core.geometry.poses import make_pose
 from slam_core.geometry.rotations import look_at_rotation
 from synth.layout import SceneLayout
 
-INDOOR_TRAJECTORIES = ("handheld", "orbit")
+INDOOR_TRAJECTORIES = ("handheld", "orbit", "loop")
 OUTDOOR_TRAJECTORIES = ("drive", "drive-turn")
 CAMERA_CLEARANCE = 0.35   # planned distance from the camera centre to any object footprint (m)
 WALL_CLEARANCE = 0.45
@@ -280,6 +283,83 @@ def orbit(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> 
     return Trajectory(t, T)
 
 
+LOOP_LAPS = 1.1  # the walk covers its loop once and a tenth: the last ~10 % of the frames revisit the start
+
+
+def _closed_catmull_rom(P: np.ndarray, samples_per_seg: int = 60) -> np.ndarray:
+    """A closed Catmull-Rom curve through the waypoints P (the first point repeated at the end)."""
+    k = len(P)
+    t = np.linspace(0, 1, samples_per_seg, endpoint=False)[:, None]
+    out = []
+    for i in range(k):
+        p0, p1, p2, p3 = P[(i - 1) % k], P[i], P[(i + 1) % k], P[(i + 2) % k]
+        out.append(0.5 * ((2 * p1) + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t**2
+                          + (-p0 + 3 * p1 - 3 * p2 + p3) * t**3))
+    out.append(P[:1])
+    return np.concatenate(out)
+
+
+def loop(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> Trajectory:
+    grid = _FreeGrid(layout, cam_z=None)
+    t = np.arange(n) / fps
+    v = _speed_profile(rng, t, 0.25, 0.5)
+    walk = float(np.sum(0.5 * (v[1:] + v[:-1])) / fps) if n > 1 else 0.0
+    perimeter_goal = walk / LOOP_LAPS
+    cells, clear = grid.cells_xy()
+    order = np.argsort(-clear)
+    k_way = 7
+    ang = np.linspace(0, 2 * np.pi, k_way, endpoint=False)
+    path = None
+    for attempt in range(30):
+        c = cells[order[min(attempt * 7, len(order) - 1)]]  # the most open cells first
+        a = ang + rng.uniform(0, 2 * np.pi / k_way) + rng.uniform(-0.2, 0.2, k_way)
+        ray = np.stack([np.cos(a), np.sin(a)], 1)
+        r_max = np.zeros(k_way)
+        for i in range(k_way):  # how far each ray may go with the centre still in sight
+            for r in np.arange(0.2, 4.0, 0.05):
+                if not grid.segment_free(c, c + r * ray[i]):
+                    break
+                r_max[i] = r
+        if r_max.min() < 0.25:
+            continue
+        shape = r_max * rng.uniform(0.75, 0.95, k_way)
+        for scale in np.linspace(1.0, 0.2, 33):  # shrink towards the centre until the loop fits the walk
+            wps = c + (scale * shape)[:, None] * ray
+            dense = _closed_catmull_rom(wps)
+            if _arclength(dense)[-1] <= perimeter_goal * 1.6 and np.all(grid.is_free(dense)):
+                path = dense
+                break
+        if path is not None:
+            break
+    if path is None:
+        raise TrajectoryError("could not plan a collision-free loop in this room; try another --seed or --trajectory orbit")
+    cum = _arclength(path)
+    P = cum[-1]
+    v = v * (LOOP_LAPS * P / walk)  # the walk is exactly LOOP_LAPS laps of the loop
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fps)])
+    xy = _at_arclength(path, cum, np.mod(s, P))
+    h0 = rng.uniform(1.3, 1.6)
+    phase = 2 * np.pi * s / P  # everything but the small jitter is periodic in the lap: the revisit looks the same
+    z = h0 + 0.01 * np.sin(phase * 3 + rng.uniform(0, 6.3))
+    pos = np.concatenate([xy, z[:, None]], 1)
+    ahead = _at_arclength(path, cum, np.mod(s + 0.3, P))
+    tang = ahead - xy
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True) + 1e-12
+    centre = path[:-1].mean(0)
+    out = xy - centre
+    out /= np.linalg.norm(out, axis=1, keepdims=True) + 1e-12
+    look = tang + 0.8 * out
+    look /= np.linalg.norm(look, axis=1, keepdims=True)
+    pitch = np.radians(rng.uniform(12.0, 20.0))
+    jit = np.radians(np.stack([_smooth_noise(rng, t, 0.3, 0.3, 1.5), _smooth_noise(rng, t, 0.3, 0.3, 1.5),
+                               _smooth_noise(rng, t, 0.2, 0.2, 1.0)], 1))
+    T = np.empty((n, 4, 4))
+    for i in range(n):
+        d = np.array([look[i, 0] * np.cos(pitch), look[i, 1] * np.cos(pitch), -np.sin(pitch)])
+        T[i] = make_pose(look_at_rotation(pos[i], pos[i] + d) @ _rot_small(*jit[i]), pos[i])
+    return Trajectory(t, T)
+
+
 # ------------------------------------------------------------------------------------ outdoor
 
 def drive(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> Trajectory:
@@ -338,6 +418,8 @@ def make_trajectory(kind: str, layout: SceneLayout, n: int, fps: float, seed: in
         return handheld(layout, n, fps, rng)
     if kind == "orbit":
         return orbit(layout, n, fps, rng)
+    if kind == "loop":
+        return loop(layout, n, fps, rng)
     if kind in ("drive", "drive-turn"):
         return drive(layout, n, fps, rng)
     raise TrajectoryError(f"unknown trajectory {kind!r}")
