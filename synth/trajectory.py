@@ -5,7 +5,7 @@
   small band-limited jitter of position and orientation.
 * ``orbit`` (indoor): circles the room centre looking at it, at the largest clear radius.
 * ``loop`` (indoor): walks a closed, collision-free loop through free floor once and a tenth, looking
-  ahead and outwards, so the last frames revisit the start (the same places, seen the same way): a
+  ahead and across the room, so the last frames revisit the start (the same places, seen the same way): a
   loop closure in the data.
 * ``drive`` / ``drive-turn`` (outdoor): follows the right-hand lane at 5-12 m/s with lane-keeping
   sway, slowing for the sharp turn when there is one.
@@ -348,7 +348,7 @@ def loop(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> T
     centre = path[:-1].mean(0)
     out = xy - centre
     out /= np.linalg.norm(out, axis=1, keepdims=True) + 1e-12
-    look = tang + 0.8 * out
+    look = tang - 0.8 * out  # ahead and across the room (outwards would face the nearest wall)
     look /= np.linalg.norm(look, axis=1, keepdims=True)
     pitch = np.radians(rng.uniform(12.0, 20.0))
     jit = np.radians(np.stack([_smooth_noise(rng, t, 0.3, 0.3, 1.5), _smooth_noise(rng, t, 0.3, 0.3, 1.5),
