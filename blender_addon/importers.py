@@ -306,5 +306,15 @@ def set_world_cut(obj, height: float, normal=(0.0, 0.0, 1.0)) -> None:
     modifier_input(mod, "Cut Height", float(height - M[:3, 3] @ n))
 
 
+def remove_run(run: str) -> int:
+    """Delete every object (and then-empty collection) an import of ``run`` made; returns how many objects."""
+    objs = [o for o in bpy.data.objects if o.get(RUN_KEY) == run]
+    _remove_objects(objs)
+    for coll in [c for c in bpy.data.collections if c.get(RUN_KEY) == run]:
+        if not coll.objects and not coll.children:
+            bpy.data.collections.remove(coll)
+    return len(objs)
+
+
 def run_objects(run: str, part: str) -> list:
     return [o for o in bpy.data.objects if o.get(RUN_KEY) == run and o.get(PART_KEY) == part]

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import jobs, query
 from .bundle import BundleError, load_bundle
-from .importers import ImportFailure, import_run, run_objects
+from .importers import ImportFailure, import_run, remove_run, run_objects
 from .prefs import PythonError, output_folder, python_path
 
 EXPECTED = (PythonError, BundleError, ImportFailure, query.QueryError, ValueError, OSError)
@@ -199,8 +199,76 @@ class BLENDSLAM_OT_run_slam(_ImportsRun, bpy.types.Operator):
         run = _folder(s.run_out) or output_folder(context) / "runs" / f"{seq.name}-{s.system}"
         cli = _cli(context)
         argv = [*cli, "run", s.system, "--data", seq, "--out", run, "--prior", s.prior, "--features", s.features]
+        if s.live_every > 0:
+            argv += ["--live-every", s.live_every]
         steps = [jobs.Step(argv, f"running {s.system}")] + self.export_steps(context, cli, run, seq)
+        self._live = LiveView(cli, run, seq, Path(self._tmp)) if s.live_every > 0 else None
         return jobs.Job(f"run {s.system}", steps)
+
+    def modal(self, context, event):
+        if event.type == "TIMER" and getattr(self, "_live", None) is not None:
+            self._live.tick(context)
+        return super().modal(context, event)
+
+    def finish(self, context, job):
+        if getattr(self, "_live", None) is not None:
+            self._live.close()
+        return super().finish(context, job)
+
+    def cleanup(self):
+        if getattr(self, "_live", None) is not None:
+            self._live.close()
+        super().cleanup()
+
+
+class LiveView:
+    """While a run goes on: each new snapshot in RUN/live (``blendslam run --live-every N``) is exported
+    in its own subprocess and imported (points, the path so far) in place of the previous one, without
+    blocking the UI; the finished run's import replaces it. A snapshot that fails to export is skipped."""
+
+    def __init__(self, cli: list, run: Path, seq: Path, tmp: Path):
+        self.cli, self.live, self.seq, self.bundle = cli, Path(run) / "live", seq, tmp / "live.npz"
+        self.seen, self.proc, self.key, self.shown = None, None, None, 0
+
+    def tick(self, context) -> bool:
+        """Call from the modal timer; True when it imported a new snapshot."""
+        import subprocess
+
+        if self.proc is not None:
+            if self.proc.poll() is None:
+                return False
+            ok, self.proc = self.proc.returncode == 0, None
+            if ok:
+                try:
+                    b = load_bundle(self.bundle)
+                    import_run(b, context.scene, parts=("map", "trajectory"), align=False, ellipsoids=False,
+                               set_camera=False)
+                    self.key, self.shown = b.info["run"], self.shown + 1
+                    context.window_manager.blendslam_status += f" (live: {b.info.get('gaussians', 0)} Gaussians)"
+                    return True
+                except EXPECTED:
+                    pass
+            return False
+        try:
+            stamp = (self.live / ".blendslam-state.json").stat().st_mtime_ns
+        except OSError:
+            return False
+        if stamp == self.seen:
+            return False
+        self.seen = stamp
+        self.proc = subprocess.Popen([str(a) for a in (*self.cli, "blender", "export", "--run", self.live, "--data", self.seq,
+                                                       "--out", self.bundle)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return False
+
+    def close(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc = None
+        if self.key is not None:
+            remove_run(self.key)
+            self.key = None
 
 
 class _ImportOperator(_ImportsRun):

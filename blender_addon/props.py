@@ -32,6 +32,9 @@ class BLENDSLAM_PG_settings(bpy.types.PropertyGroup):
     features: bpy.props.EnumProperty(name="Features", items=[(k, k, "") for k in ("auto", "labels", "dinov3", "none")])
     run_out: bpy.props.StringProperty(name="Run folder", subtype="DIR_PATH",
                                       description="Where the run goes (empty: runs/<sequence>-<system> in the output folder)")
+    live_every: bpy.props.IntProperty(name="Live view every", default=10, min=0, max=1000,
+                                      description="Show the map and trajectory so far every N frames while the run goes "
+                                                  "on (0: only at the end)")
     # import
     run: bpy.props.StringProperty(name="Run", subtype="DIR_PATH", description="A run folder to import")
     align: bpy.props.BoolProperty(name="Align to ground truth", default=True,

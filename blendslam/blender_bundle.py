@@ -159,7 +159,10 @@ def _trajectory(run: Path, seq, messages: list) -> tuple:
     from slam_core.io.run_files import read_keyframes
 
     kf_p = run / "keyframes.txt"
-    kfs = set(read_keyframes(kf_p, len(stamps) if len(stamps) else None)) if kf_p.is_file() else set()
+    # keyframes are sequence frame indices: a live snapshot's may lie beyond its rows so far (a system's
+    # initial frames are spread over the start of the sequence)
+    n_frames = len(seq) if seq is not None else (len(stamps) if len(stamps) else None)
+    kfs = set(read_keyframes(kf_p, n_frames)) if kf_p.is_file() else set()
     kf_rows = np.array([r for r, f in enumerate(frame_ids) if f in kfs], dtype=np.int32)
     return stamps, T, frame_ids, kf_rows
 

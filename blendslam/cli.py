@@ -151,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "last checkpoint")
     r.add_argument("--checkpoint-every", type=int, default=10, metavar="N",
                    help="save the running system's state every N frames, for --resume (default 10; 0 = never)")
+    r.add_argument("--live-every", type=_int_at_least(0), default=0, metavar="N",
+                   help="every N frames a snapshot of the map and trajectory so far in RUN/live (the add-on's live "
+                        "view; removed when the run ends; default 0 = none)")
     r.add_argument("--json", action="store_true")
     r.add_argument("--quiet", action="store_true")
     o = sub.add_parser("config", help="list a SLAM system's options (for --set KEY=VALUE and --config files)",
@@ -329,7 +332,8 @@ def _run(a) -> int:
     if a.force and a.resume:
         raise BlendslamError("--force and --resume exclude each other")
     table = run_variants(a.system, a.data, a.out, cfg, baselines=a.baseline or (), ablations=a.ablate or (),
-                         progress=not a.quiet, force=a.force, resume=a.resume, checkpoint_every=a.checkpoint_every)
+                         progress=not a.quiet, force=a.force, resume=a.resume, checkpoint_every=a.checkpoint_every,
+                         live_every=a.live_every)
     keys = ["ate_rmse_m", "ate_pct_path", "scale_error", "scale_drift", "accuracy_m", "completion_m", "f1_5cm",
             "f1_20cm", "normal_consistency", "psnr", "ssim", "miou", "gaussians", "keyframes", "lost", "ms_per_frame"]
     keys = [k for k in keys if any(k in r for r in table.values())]

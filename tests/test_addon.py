@@ -654,3 +654,67 @@ def test_ply_import_menu_drop_crop_and_export_back(addon_zip, synthetic_run, tmp
     dots = (back.rotations * src.rotations[keep]).sum(1).abs() / src.rotations[keep].norm(dim=1)
     assert float(dots.min()) > 1 - 1e-5
     assert torch.equal(back.class_ids, src.class_ids[keep])
+
+
+def test_live_view_imports_each_snapshot_and_gives_way_to_the_final_run(tiny_run, tiny_room, tmp_path):
+    """Run SLAM's live view, driven by hand as the modal timer drives it: a snapshot in RUN/live (what
+    ``blendslam run --live-every N`` writes) is exported in a subprocess and imported without blocking;
+    a new snapshot replaces it; closing removes it."""
+    from types import SimpleNamespace
+
+    from blender_addon.importers import RUN_KEY
+    from blender_addon.ops import LiveView
+    from slam_core.io.outdir import mark
+
+    _fresh_scene()
+    run = tmp_path / "run"
+    live = run / "live"
+    live.mkdir(parents=True)
+    for name in ("map.ply", "trajectory.txt", "keyframes.txt", "config.json"):
+        shutil.copy(tiny_run / name, live)
+    mark(live, "run", "complete", system="monoem", live=True, frames=4)
+    ctx = SimpleNamespace(scene=bpy.context.scene, window_manager=SimpleNamespace(blendslam_status="running"))
+    view = LiveView([sys.executable, "-m", "blendslam"], run, tiny_room, tmp_path)
+
+    def until_imported():
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120:
+            if view.tick(ctx):
+                return True
+            time.sleep(0.05)
+        return False
+
+    assert until_imported() and view.shown == 1
+    key = str(live.resolve())
+    parts = sorted(o.get("blendslam_part") for o in bpy.data.objects if o.get(RUN_KEY) == key)
+    assert "map" in parts and "trajectory" in parts and "live:" in ctx.window_manager.blendslam_status
+    n = len(bpy.data.objects)
+    for _ in range(10):  # no new snapshot: nothing more happens
+        assert not view.tick(ctx)
+    time.sleep(0.01)
+    mark(live, "run", "complete", system="monoem", live=True, frames=6)  # the run wrote the next one
+    assert until_imported() and view.shown == 2 and len(bpy.data.objects) == n  # replaced, not added
+    view.close()
+    assert not any(o.get(RUN_KEY) == key for o in bpy.data.objects)
+
+
+def test_run_writes_live_snapshots_and_removes_them_at_the_end(tiny_room, tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "blendslam", "run", "monoem", "--data", str(tiny_room), "--out", str(out),
+                             "--live-every", "1", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = None
+    while proc.poll() is None:
+        st = out / "live" / ".blendslam-state.json"
+        if seen is None and st.is_file():
+            try:
+                seen = json.loads(st.read_text())
+                shutil.copytree(out / "live", tmp_path / "snap")
+            except (OSError, ValueError, shutil.Error):
+                seen = None
+        time.sleep(0.02)
+    assert proc.returncode == 0, proc.stderr.read()
+    assert seen is not None and seen["live"] and seen["state"] == "complete"
+    assert {"map.ply", "trajectory.txt", "keyframes.txt", "config.json"} <= {p.name for p in (tmp_path / "snap").iterdir()}
+    assert not (out / "live").exists()  # the finished run replaced it
+    r = run_cli("blender", "export", "--run", tmp_path / "snap", "--data", tiny_room, "--out", tmp_path / "b.npz")
+    assert r.returncode == 0, r.stderr  # a snapshot is what the add-on can import

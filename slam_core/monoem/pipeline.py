@@ -208,6 +208,10 @@ class MonoEMGS:
         self.n_frames += 1
         return res
 
+    def current_map(self) -> GaussianMap:
+        """The map as it stands (a live view's snapshot; the baselines' appended points come at finalize)."""
+        return self.map
+
     def finalize(self, voxel: float = 0.01) -> GaussianMap:
         """The baselines' maps: every appended point, voxel-downsampled, as small isotropic Gaussians
         (the initial map's Gaussians are kept)."""

@@ -89,6 +89,10 @@ class S3POGS:
         self.results.append(r)
         return r
 
+    def current_map(self):
+        """The 3DGS map as it stands (a live view's snapshot)."""
+        return self.model.to_map()
+
     def finalize(self):
         """Keyframe poses optimised in mapping become the trajectory's; the final colour refinement.
         Returns the map (a GaussianMap)."""

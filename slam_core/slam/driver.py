@@ -161,6 +161,39 @@ def _fingerprint(key: str, cfg, variant: Variant, data) -> dict:
             "code": _code_version()}
 
 
+LIVE_NAME = "live"
+
+
+def write_live(folder: Path, key: str, seq, slam, cfg, data, frames_done: int) -> bool:
+    """A snapshot of the running system for a live view (the add-on refreshes the viewport from it):
+    ``folder`` is a small run folder (map.ply, trajectory.txt, keyframes.txt, config.json, a complete
+    marker) of the frames so far, every file renamed into place, the marker last. False when the system
+    cannot show its map mid-run."""
+    import json
+
+    import numpy as np
+
+    from slam_core.io.atomic import write_atomic, write_text_atomic
+    from slam_core.io.outdir import mark
+    from slam_core.io.tum import write_tum
+    from slam_core.slam.run_folder import save_map
+
+    current = getattr(slam, "current_map", None)
+    if current is None or not slam.results:
+        return False
+    folder.mkdir(exist_ok=True)
+    res = sorted(slam.results, key=lambda r: r.index)
+    stamps = seq.timestamps()
+    save_map(current(), folder / "map.ply")
+    write_atomic(folder / "trajectory.txt",
+                 lambda p: write_tum(p, stamps[[r.index for r in res]], np.stack([r.T_world_cam for r in res])))
+    write_text_atomic(folder / "keyframes.txt", "".join(f"{r.index}\n" for r in res if r.fused))
+    write_text_atomic(folder / "config.json", json.dumps({"system": type(cfg).__name__, "data": str(data),
+                                                          "live": True, "frames_done": frames_done}) + "\n")
+    mark(folder, "run", "complete", system=key, live=True, frames=frames_done)
+    return True
+
+
 def run_system(key: str, data, out, cfg, variant: Variant | None = None, progress: bool = True,
                evaluate: bool = True, force: bool = False, resume: bool = False, checkpoint_every: int = 0) -> dict:
     """Run one variant of a system over a sequence into the run folder ``out`` (locked, marked complete
@@ -187,10 +220,11 @@ def _jsonable(summary: dict) -> dict:
 
 
 def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: bool, evaluate: bool, od,
-                 checkpoint_every: int) -> dict:
+                 checkpoint_every: int, live_every: int = 0) -> dict:
     """The frame loop of one variant into ``out`` (a folder ``od`` holds locked). Every
     ``checkpoint_every`` frames the system's whole state goes to ``.checkpoint.pt``; a resumed run
-    picks up there and gives the same bytes as an uninterrupted one (docs/run-format.md)."""
+    picks up there and gives the same bytes as an uninterrupted one (docs/run-format.md). Every
+    ``live_every`` frames a snapshot goes to ``out/live`` (:func:`write_live`), removed at the end."""
     from slam_core.data import open_sequence
     from slam_core.slam.run_folder import resolve_prior, write_run
     from slam_core.utils.progress import Progress
@@ -224,6 +258,8 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
         if checkpoint_every > 0 and (k + 1) % checkpoint_every == 0 and k + 1 < n:
             _save_checkpoint(ck_path, slam, k + 1, wall_before + time.perf_counter() - t_start, fp)
             od.keep_on_failure = True
+        if live_every > 0 and (k + 1) % live_every == 0 and k + 1 < n:
+            write_live(out / LIVE_NAME, key, seq, slam, cfg, data, k + 1)
     gmap = slam.finalize()
     wall = wall_before + time.perf_counter() - t_start
     if spec.after is not None:
@@ -241,6 +277,10 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
 
         summary.update(evaluate_run(out, seq, check_complete=False))
     ck_path.unlink(missing_ok=True)
+    if (out / LIVE_NAME).exists():  # the finished run replaces its live snapshot
+        import shutil
+
+        shutil.rmtree(out / LIVE_NAME, ignore_errors=True)
     return summary
 
 
@@ -278,7 +318,7 @@ def sequence_fingerprint(seq) -> dict:
 
 
 def run_variants(key: str, data, out, cfg, baselines=(), ablations=(), progress: bool = True, force: bool = False,
-                 resume: bool = False, checkpoint_every: int = 0) -> dict:
+                 resume: bool = False, checkpoint_every: int = 0, live_every: int = 0) -> dict:
     """The method into ``out`` and each baseline / ablation into its sub-folder (``baselines/NAME``,
     ``ablations/NAME``), each evaluated; returns {variant name: summary}. ``out`` is locked for the
     whole run and marked complete after the last variant; each variant's folder gets its own marker, and
@@ -317,7 +357,8 @@ def run_variants(key: str, data, out, cfg, baselines=(), ablations=(), progress:
                 vout.mkdir(parents=True, exist_ok=True)
                 mark(vout, "run", "writing", system=key)
             od.progress(variants=status)
-            summary = _run_variant(key, data, vout, vcfg, v, progress, True, od, checkpoint_every)
+            summary = _run_variant(key, data, vout, vcfg, v, progress, True, od, checkpoint_every,
+                                   live_every if not v.subdir else 0)  # the live view shows the method
             table[v.name] = summary
             status[v.name] = dict(plan[v.name], state="complete", summary=_jsonable(summary))
             od.keep_on_failure = True
