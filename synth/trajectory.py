@@ -283,6 +283,16 @@ def orbit(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> 
     return Trajectory(t, T)
 
 
+def _heading_poses(pos: np.ndarray, heading_xy: np.ndarray, pitch: float, jit: np.ndarray) -> np.ndarray:
+    """T_world_cam [N, 4, 4] looking along the unit ground-plane ``heading_xy`` pitched down by ``pitch``,
+    with small jitter angles ``jit`` [N, 3]."""
+    T = np.empty((len(pos), 4, 4))
+    for i in range(len(pos)):
+        d = np.array([heading_xy[i, 0] * np.cos(pitch), heading_xy[i, 1] * np.cos(pitch), -np.sin(pitch)])
+        T[i] = make_pose(look_at_rotation(pos[i], pos[i] + d) @ _rot_small(*jit[i]), pos[i])
+    return T
+
+
 LOOP_LAPS = 1.1  # the walk covers its loop once and a tenth: the last ~10 % of the frames revisit the start
 
 
@@ -353,11 +363,7 @@ def loop(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> T
     pitch = np.radians(rng.uniform(12.0, 20.0))
     jit = np.radians(np.stack([_smooth_noise(rng, t, 0.3, 0.3, 1.5), _smooth_noise(rng, t, 0.3, 0.3, 1.5),
                                _smooth_noise(rng, t, 0.2, 0.2, 1.0)], 1))
-    T = np.empty((n, 4, 4))
-    for i in range(n):
-        d = np.array([look[i, 0] * np.cos(pitch), look[i, 1] * np.cos(pitch), -np.sin(pitch)])
-        T[i] = make_pose(look_at_rotation(pos[i], pos[i] + d) @ _rot_small(*jit[i]), pos[i])
-    return Trajectory(t, T)
+    return Trajectory(t, _heading_poses(pos, look, pitch, jit))
 
 
 # ------------------------------------------------------------------------------------ outdoor
@@ -405,11 +411,7 @@ def drive(layout: SceneLayout, n: int, fps: float, rng: np.random.Generator) -> 
     pitch = np.radians(rng.uniform(1.0, 3.0))
     jit = np.radians(np.stack([_smooth_noise(rng, t, 0.15, 0.5, 2.0), _smooth_noise(rng, t, 0.15, 0.3, 1.5),
                                _smooth_noise(rng, t, 0.15, 0.5, 2.0)], 1))
-    T = np.empty((n, 4, 4))
-    for i in range(n):
-        d = np.array([fwd[i, 0] * np.cos(pitch), fwd[i, 1] * np.cos(pitch), -np.sin(pitch)])
-        T[i] = make_pose(look_at_rotation(pos[i], pos[i] + d) @ _rot_small(*jit[i]), pos[i])
-    return Trajectory(t, T)
+    return Trajectory(t, _heading_poses(pos, fwd, pitch, jit))
 
 
 def make_trajectory(kind: str, layout: SceneLayout, n: int, fps: float, seed: int) -> Trajectory:
