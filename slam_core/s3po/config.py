@@ -92,8 +92,9 @@ class S3POConfig(SLAMConfig):
     densify_grad: float = 0.0002      # NDC-space gradient norm (3DGS)
     prune_min_opacity: float = 0.005
     prune_min_views: int = 1          # Gaussians of the newest 3 keyframes seen by <= this many keyframes go
-    # --- final colour refinement (upstream: 26k iterations, 0.8 L1 + 0.2 D-SSIM)
+    # --- final colour refinement (upstream: 26k iterations, 0.8 L1 + 0.2 (1 - SSIM))
     color_refine_iters: int = 100
+    lambda_dssim: float = 0.2         # weight of (1 - SSIM) against L1 in colour refinement (3DGS / MonoGS opt.lambda_dssim)
     # --- naive baseline: MonoGS photometric tracking
     naive_track_iters: int = 30       # upstream MonoGS: 100
     # --- misc

@@ -14,11 +14,13 @@ def _gauss_window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
 
 
 def ssim_map(img: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    """SSIM (11x11 Gaussian window, sigma 1.5) of [H, W, 3] images in [0, 1], per pixel and channel."""
+    """SSIM of [H, W, 3] images in [0, 1], per pixel and channel, as the 3DGS / MonoGS training loss computes
+    it: 11x11 Gaussian window, sigma 1.5, zero padding (their conv2d's padding=5), K1 0.01, K2 0.03. The same
+    formula as the evaluation's `slam_core.metrics.geometry.ssim` (tested against each other)."""
     x = img.permute(2, 0, 1)[:, None]
     y = ref.permute(2, 0, 1)[:, None]
     w = _gauss_window().to(img.dtype)
-    f = lambda a: F.conv2d(F.pad(a, (5, 5, 5, 5), mode="reflect"), w)  # noqa: E731
+    f = lambda a: F.conv2d(a, w, padding=5)  # noqa: E731
     mx, my = f(x), f(y)
     sxx, syy, sxy = f(x * x) - mx * mx, f(y * y) - my * my, f(x * y) - mx * my
     c1, c2 = 0.01**2, 0.03**2
@@ -26,5 +28,11 @@ def ssim_map(img: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
 
 
 def dssim(img: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    """(1 - SSIM) / 2, the 3DGS structural loss."""
-    return (1 - ssim_map(img, ref).mean()) / 2
+    """1 - SSIM, the structural term of the 3DGS / MonoGS loss `(1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM)`
+    (their train.py / slam_utils.py; not (1 - SSIM) / 2)."""
+    return 1 - ssim_map(img, ref).mean()
+
+
+def photometric_loss(img: torch.Tensor, ref: torch.Tensor, lambda_dssim: float) -> torch.Tensor:
+    """(1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM): the 3DGS / MonoGS colour loss (lambda_dssim 0.2 upstream)."""
+    return (1 - lambda_dssim) * (img - ref).abs().mean() + lambda_dssim * dssim(img, ref)

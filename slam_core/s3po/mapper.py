@@ -241,16 +241,16 @@ class Mapper:
         return n
 
     def color_refine(self) -> None:
-        """0.8 L1 + 0.2 D-SSIM over random keyframes at their poses (poses fixed), color_refine_iters times."""
-        from slam_core.s3po.losses import dssim
+        """(1 - lambda_dssim) L1 + lambda_dssim (1 - SSIM) over random keyframes at their poses (poses fixed),
+        color_refine_iters times (MonoGS's color_refinement)."""
+        from slam_core.s3po.losses import photometric_loss
 
         cfg, kfs = self.ctx.cfg, self.kfs
         t0 = time.perf_counter()
         for _ in range(cfg.color_refine_iters):
             kf = kfs.keyframes[int(self.ctx.rng.integers(len(kfs)))]
             out = self.view.render(kf.T_world_cam, grad=True, exposure=kf.exposure)
-            img = out.color
-            loss = 0.8 * (img - kf.rgb).abs().mean() + 0.2 * dssim(img, kf.rgb)
+            loss = photometric_loss(out.color, kf.rgb, cfg.lambda_dssim)
             loss.backward()
             self.view.model.step()
         self.ctx.tick("color_refine", t0)
