@@ -82,6 +82,27 @@ def test_ssim_equals_the_3dgs_implementation():
         assert abs(ssim(x, y) - _ssim_3dgs(x, y)) < 1e-4
 
 
+def test_training_loss_is_the_upstream_one():
+    """The S3PO-GS colour loss: its SSIM is the 3DGS one (zero padding) and its D-SSIM term is upstream's
+    (1 - lambda) L1 + lambda (1 - SSIM), lambda 0.2 by default, not (1 - SSIM) / 2."""
+    import torch
+
+    from slam_core.s3po.config import S3POConfig
+    from slam_core.s3po.losses import dssim, photometric_loss
+
+    rng = np.random.default_rng(4)
+    a = rng.random((48, 64, 3))
+    b = np.clip(a + 0.1 * rng.normal(size=a.shape), 0, 1)
+    flat = (np.full((32, 32, 3), 0.6), np.full((32, 32, 3), 0.5))  # differs from reflect padding at the borders
+    for x, y in [(b, a), flat]:
+        tx, ty = torch.from_numpy(x), torch.from_numpy(y)  # float64: the comparison, not float32 rounding
+        s = _ssim_3dgs(x, y)
+        assert abs(float(dssim(tx, ty)) - (1 - s)) < 1e-4
+        want = 0.8 * np.abs(x - y).mean() + 0.2 * (1 - s)
+        assert abs(float(photometric_loss(tx, ty, 0.2)) - want) < 1e-4
+    assert S3POConfig().lambda_dssim == 0.2
+
+
 def test_semantic_metrics():
     gt = np.array([1, 1, 1, 2, 2, 3, 0])
     pred = np.array([1, 1, 2, 2, 2, 1, 5])
@@ -130,3 +151,21 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
     assert json.loads((run / "metrics.json").read_text())["ate_rmse_m"] == res["ate_rmse_m"]
     bad = run_cli("eval", "--run", tmp_path, "--data", indoor_seq)
     assert bad.returncode == 2 and "not a finished run folder" in bad.stderr
+    # LPIPS on request: a one-line error naming the missing backbone file, else a figure over the same renders
+    no = run_cli("eval", "--run", run, "--data", indoor_seq, "--lpips", "alex", env={"TORCH_HOME": str(tmp_path / "th")})
+    assert no.returncode != 0 and len(no.stderr.strip().splitlines()) == 1
+    assert str(tmp_path / "th" / "hub" / "checkpoints" / "alexnet-owt-7be5be79.pth") in no.stderr
+    import importlib.util
+
+    if importlib.util.find_spec("lpips") is not None:  # make installs it (its linear heads)
+        from slam_core.metrics.lpips import BACKBONE_FILES, backbone_features
+
+        (tmp_path / "th" / "hub" / "checkpoints").mkdir(parents=True)
+        torch.manual_seed(0)  # a random backbone in torchvision's layout: the ImageNet weights cannot be downloaded here
+        torch.save({f"features.{k}": v for k, v in backbone_features("alex").state_dict().items()},
+                   tmp_path / "th" / "hub" / "checkpoints" / BACKBONE_FILES["alex"])
+        ok = run_cli("eval", "--run", run, "--data", indoor_seq, "--lpips", "alex", "--json",
+                     env={"TORCH_HOME": str(tmp_path / "th")})
+        assert ok.returncode == 0, ok.stderr
+        lp = json.loads(ok.stdout.strip().splitlines()[-1])
+        assert 0 < lp["lpips"] < 1 and lp["lpips_net"] == "alex" and lp["psnr"] == pytest.approx(res["psnr"])
