@@ -33,13 +33,16 @@ system-deps:
 	@$(PYTHON) -c 'import os, sys, sysconfig; sys.exit(not os.path.isfile(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' || { \
 	  echo "installing python3.11-dev (no Python.h for $(PYTHON))"; $(APT_INSTALL) python3.11-dev >/dev/null; }
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	@$(MAKE) --no-print-directory system-deps
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# the CPU build of torch first (a plain 'torch' would pull a multi-GB CUDA build)
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q -e ".[synth,query,ray,test]"
+	# LPIPS's linear heads (the package's wheel); --no-deps: its torchvision dependency from PyPI is a CUDA build
+	# that does not load beside the CPU torch (slam_core/metrics/lpips.py builds the same network without it)
+	$(PIP) install -q --no-deps lpips==0.1.4
 	@touch $(STAMP)
 
 $(EXT_INFO): $(STAMP) $(EXT_SRC)

@@ -125,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--run", required=True, help="run folder (docs/run-format.md)")
     v.add_argument("--data", required=True, help="the sequence the run was made on")
     v.add_argument("--align", default="sim3", choices=["se3", "sim3", "none"])
+    v.add_argument("--lpips", default=None, choices=["alex", "vgg"],
+                   help="also LPIPS of the held-out renders (needs torchvision's backbone weights in torch's hub cache)")
     v.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     r = sub.add_parser("run", help="run a SLAM system over a sequence into a run folder")
     r.add_argument("system", choices=list(SYSTEMS), help="monoem (MonoEM-GS, indoor) or s3po (S3PO-GS, outdoor)")
@@ -407,11 +409,11 @@ def _eval_run(a) -> int:
     require_complete(a.run, "run")
     seq = open_sequence(a.data)
     with locked(a.run, "run"):
-        res = evaluate_run(a.run, seq, align=a.align)
+        res = evaluate_run(a.run, seq, align=a.align, lpips=a.lpips)
     rows = [("ATE rmse (m)", "ate_rmse_m"), ("RPE trans (m)", "rpe_trans_m"), ("RPE rot (deg)", "rpe_rot_deg"),
             ("scale error", "scale_error"), ("accuracy (m)", "accuracy_m"), ("completion (m)", "completion_m"),
             ("F1 @ 5 cm", "f1_5cm"), ("F1 @ 20 cm", "f1_20cm"), ("normal consistency", "normal_consistency"),
-            ("PSNR (dB)", "psnr"), ("SSIM", "ssim"), ("mIoU", "miou"), ("f-mIoU", "fmiou")]
+            ("PSNR (dB)", "psnr"), ("SSIM", "ssim"), ("LPIPS", "lpips"), ("mIoU", "miou"), ("f-mIoU", "fmiou")]
     print(f"evaluation of {a.run} on {a.data}")
     for label, key in rows:
         if key in res:

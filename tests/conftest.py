@@ -12,9 +12,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_cli(*args, timeout=600):
-    """Run ``python -m blendslam ...``; returns CompletedProcess with text output."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+def run_cli(*args, timeout=600, env=None):
+    """Run ``python -m blendslam ...`` (``env``: extra variables); returns CompletedProcess with text output."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
     return subprocess.run([sys.executable, "-m", "blendslam", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env=env)
 

@@ -129,10 +129,17 @@ def check_run_sequence(run: Path, seq) -> None:
 
 
 def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 30, plots: bool = True,
-                 check_complete: bool = True) -> dict:
+                 check_complete: bool = True, lpips: str | None = None) -> dict:
     """Evaluate a finished run folder against its sequence; writes metrics.json (and plots/).
+    ``lpips`` ("alex" | "vgg") adds LPIPS over the held-out renders (slam_core.metrics.lpips; its weights
+    must be present: a one-line LpipsUnavailable before anything is computed otherwise).
     ``check_complete=False`` only for the writer itself, before it marks the folder complete."""
     run = Path(run)
+    lpips_fn = None
+    if lpips:
+        from slam_core.metrics.lpips import load_lpips
+
+        lpips_fn = load_lpips(lpips)
     if check_complete:
         from slam_core.io.outdir import require_complete
 
@@ -193,7 +200,7 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
 
         held = [k for k in range(len(t_est)) if k not in keyframes and k in frame_of_est][:max_render_frames]
         if held and len(gm):
-            ps, ss = [], []
+            ps, ss, lp = [], [], []
             for k in held:
                 f = seq[frame_of_est[k]]
                 out = gm.render(seq.camera, torch.from_numpy(T_est[k]).float())
@@ -201,7 +208,11 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
                 ref = f.rgb.astype(np.float64) / 255.0
                 ps.append(psnr(img, ref))
                 ss.append(ssim(img, ref))
+                if lpips_fn is not None:
+                    lp.append(lpips_fn(img, ref))
             res["psnr"], res["ssim"], res["render_frames"] = float(np.mean(ps)), float(np.mean(ss)), len(held)
+            if lp:
+                res["lpips"], res["lpips_net"] = float(np.mean(lp)), lpips
     if plots:
         res["plots"] = [str(p.relative_to(run)) for p in plot_trajectory(m, run / "plots")]  # relocatable
     write_text_atomic(run / "metrics.json", json.dumps(res, indent=2) + "\n")
