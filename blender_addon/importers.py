@@ -31,6 +31,8 @@ from .bundle import Bundle
 RUN_KEY, PART_KEY = "blendslam_run", "blendslam_part"
 ESTIMATE_COLOR, GT_COLOR = (1.0, 0.35, 0.05), (0.1, 0.85, 0.25)
 ELLIPSOID_LIMIT = 500_000  # above this many Gaussians the map starts in points mode
+SOLID_COLOUR_VERTS = 6_000_000  # Solid Colours realizes the ellipsoids: on while that is at most this many vertices
+ICO_VERTS = {1: 12, 2: 42, 3: 162, 4: 642}  # the Ico Sphere node's vertices by subdivisions
 
 
 class ImportFailure(Exception):
@@ -92,8 +94,49 @@ def import_map(b: Bundle, root, coll, run: str, created: Created, ellipsoids: bo
     mod.node_group = gaussian_node_group(created)
     modifier_input(mod, "Ellipsoids", bool(b.n <= ELLIPSOID_LIMIT if ellipsoids is None else ellipsoids))
     modifier_input(mod, "Size", float(size))
-    modifier_input(mod, "Detail", 2 if b.n <= 200_000 else 1)
+    detail = 2 if b.n <= 200_000 else 1
+    modifier_input(mod, "Detail", detail)
+    modifier_input(mod, "Solid Colours", b.n * ICO_VERTS[detail] <= SOLID_COLOUR_VERTS)
     return obj
+
+
+def use_splats(obj, scene=None, srgb_blending: bool = True) -> None:
+    """Draw map ``obj`` as splats (the Gaussian falloff material, ellipsoids to 3 sigma) and, with ``scene``,
+    set up Cycles so that a render through the imported camera is composited as the core composites:
+    enough transparent bounces, no other bounces, a 1-pixel box filter, and with ``srgb_blending`` the
+    view transform Raw over sRGB-encoded colours (3DGS blends display-referred colours); without it the
+    Standard view transform over linear colours. Measured: benchmarks/splat_parity.py."""
+    mod = obj.modifiers["Gaussians"]
+    modifier_input(mod, "Ellipsoids", True)
+    modifier_input(mod, "Splats", True)
+    modifier_input(mod, "sRGB Blending", bool(srgb_blending))
+    obj.update_tag()
+    if scene is None:
+        return
+    scene.render.engine = "CYCLES"
+    c = scene.cycles
+    c.transparent_max_bounces = max(c.transparent_max_bounces, 256)
+    c.max_bounces = c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = 0
+    c.pixel_filter_type, c.filter_width = "BOX", 1.0
+    scene.view_settings.view_transform = "Raw" if srgb_blending else "Standard"
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
+
+
+def show_solid_colours(screen) -> int:
+    """Solid shading's colour = the active colour attribute (each Gaussian's), in every 3D view of ``screen``."""
+    n = 0
+    for area in getattr(screen, "areas", ()):
+        if area.type == "VIEW_3D":
+            shading = area.spaces.active.shading
+            for name in ("VERTEX", "ATTRIBUTE"):  # the UI's "Attribute" (its identifier differs between versions)
+                try:
+                    shading.color_type = name
+                    n += 1
+                    break
+                except TypeError:
+                    continue
+    return n
 
 
 def _path_curve(name: str, points: np.ndarray, color, radius: float, created: Created):

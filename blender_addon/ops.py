@@ -16,7 +16,7 @@ import numpy as np
 
 from . import jobs, query
 from .bundle import BundleError, load_bundle
-from .importers import ImportFailure, import_run, remove_run, run_objects
+from .importers import ImportFailure, import_run, remove_run, run_objects, show_solid_colours, use_splats
 from .prefs import PythonError, output_folder, python_path
 
 EXPECTED = (PythonError, BundleError, ImportFailure, query.QueryError, ValueError, OSError)
@@ -147,8 +147,13 @@ class _ImportsRun(JobOperator):
         s = context.scene.blendslam
         b = load_bundle(self._bundle)
         parts = list(self.parts) + (["scene"] if s.scene_points and "gt" in self.parts else [])
-        ell = {"AUTO": None, "ELLIPSOIDS": True, "POINTS": False}[s.display]
+        ell = {"AUTO": None, "ELLIPSOIDS": True, "SPLATS": True, "POINTS": False}[s.display]
         res = import_run(b, context.scene, parts=parts, align=s.align, ellipsoids=ell, size=s.size)
+        if "map" in res["objects"]:
+            show_solid_colours(context.screen)
+            if s.display == "SPLATS":
+                for o in run_objects(b.info["run"], "map"):
+                    use_splats(o, context.scene)
         s.run = b.info["run"]
         names = ", ".join(n for v in res["objects"].values() for n in v)
         notes = "; ".join(res["messages"])

@@ -41,6 +41,9 @@ class BLENDSLAM_PG_settings(bpy.types.PropertyGroup):
                                   description="Place the estimate in the ground-truth world by the run's Sim(3)")
     display: bpy.props.EnumProperty(name="Draw", items=[("AUTO", "Auto", "Ellipsoids up to 500k Gaussians, else points"),
                                                         ("ELLIPSOIDS", "Ellipsoids", "Oriented ellipsoids"),
+                                                        ("SPLATS", "Splats", "Ellipsoids to 3 sigma with a Gaussian "
+                                                         "falloff; sets Cycles up so a render through the imported "
+                                                         "camera is composited as the SLAM core renders the map"),
                                                         ("POINTS", "Points", "Points")])
     size: bpy.props.FloatProperty(name="Size (sigma)", default=1.5, min=0.0, max=10.0)
     scene_points: bpy.props.BoolProperty(name="Ground-truth surface", default=False,

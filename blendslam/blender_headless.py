@@ -182,3 +182,75 @@ def print_summary(res: dict) -> None:
 
 def to_json(res: dict) -> str:
     return json.dumps(res)
+
+
+def render_parity(run, data=None, frames: int = 3, samples: int = 32, scale: float = 1.0,
+                  transparent_bounces: int = 256) -> dict:
+    """Render the imported map through the imported camera with Cycles, with the map drawn as splats
+    (the Gaussian falloff material) and as the default ellipsoids, and compare each with the core's own
+    render of the map (``slam_core.raster``) at the same estimated pose: PSNR per frame.
+
+    Frames: ``frames`` evenly spaced over the trajectory. Settings that make Cycles a pinhole camera
+    like the core's: a 1-pixel box filter, no bounces but transparent ones, a black world (the core's
+    background), Standard view transform (the map's sRGB colours come back out as sRGB), no denoising.
+    ``scale`` renders both at that fraction of the sequence's resolution (the core with a scaled K).
+    """
+    import bpy
+    import torch
+
+    from blender_addon.build import modifier_input
+    from blender_addon.bundle import load_bundle
+    from blender_addon.importers import import_run, run_objects, use_splats
+    from blendslam.blender_bundle import export_bundle
+    from slam_core.gaussians import GaussianMap
+    from slam_core.metrics.geometry import psnr
+
+    run = Path(run)
+    b = load_bundle(export_bundle(run, data))
+    cam_info = b.info.get("camera")
+    if not cam_info:
+        raise BlendslamError(f"{run}: no camera intrinsics (the run's sequence was not found)")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    import_run(b, scene, parts=("map", "trajectory"), align=False)
+    (obj,) = run_objects(b.info["run"], "map")
+    for o in run_objects(b.info["run"], "trajectory"):  # the path and frustums would be in the picture
+        o.hide_render = True
+    mod = obj.modifiers["Gaussians"]
+    modifier_input(mod, "Ellipsoids", True)
+    modifier_input(mod, "Solid Colours", False)  # instances: Cycles renders them without realizing
+    W, H = round(cam_info["width"] * scale), round(cam_info["height"] * scale)
+    setup_render(scene, W, H, samples)
+    scene.cycles.transparent_max_bounces = transparent_bounces
+    scene.world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    gm = GaussianMap.load_ply(run / "map.ply")
+    from blendslam.blender_bundle import _resolve_data
+    from slam_core.data import open_sequence
+    from slam_core.io.tum import read_tum
+
+    cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    seq = open_sequence(_resolve_data(run, data, cfg)[0])
+    cam = seq.camera.resized(W, H) if (W, H) != (seq.camera.width, seq.camera.height) else seq.camera
+
+    _, T_est = read_tum(run / "trajectory.txt")
+    ids = np.asarray(b.frame_ids)
+    pick = np.unique(np.linspace(0, len(ids) - 1, frames).round().astype(int))
+    modes = (("splats", dict(splats=True, srgb=True)), ("splats-linear", dict(splats=True, srgb=False)),
+             ("ellipsoids", dict(splats=False, srgb=False)))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in pick:
+            core = gm.render(cam, torch.from_numpy(T_est[k]).float()).color.clamp(0, 1).numpy()
+            scene.frame_set(int(ids[k]))
+            row = {"frame": int(ids[k]), "core_image": core}
+            for mode, o in modes:
+                if o["splats"]:
+                    use_splats(obj, scene, srgb_blending=o["srgb"])
+                else:  # the default look: ellipsoids to Size sigma, constant opacity, Standard view
+                    modifier_input(mod, "Splats", False)
+                    scene.view_settings.view_transform = "Standard"
+                    obj.update_tag()
+                img = _render(scene, Path(tmp) / f"{mode}-{k}.png").astype(np.float64) / 255.0
+                row[mode], row[f"{mode}_image"] = psnr(img, core), img
+            rows.append(row)
+    return {"run": str(run), "gaussians": b.n, "width": W, "height": H, "samples": samples, "frames": rows}

@@ -284,7 +284,7 @@ def test_install_enable_disable_and_operators_with_bad_input(addon_zip, syntheti
     # a sequence without ground truth: a clear note, the estimate imported, no ground-truth path
     assert out["no_gt"]["result"] == ["FINISHED"], out["no_gt"]
     assert not any("ground-truth" in n for n in out["no_gt_objects"]) and "run camera" in out["no_gt_objects"]
-    assert out["map"]["result"] == ["FINISHED"] and out["trajectory"]["result"] == ["FINISHED"]
+    assert out["map"]["result"] == ["FINISHED"] and out["trajectory"]["result"] == ["FINISHED"], (out["map"], out["trajectory"])
     assert {"run", "run map", "run path", "run keyframes", "run camera", "run ground-truth path"} <= set(out["objects"])
     assert out["map_vertices"] == truth["n"]
     assert {"scale", "rotation", "color", "display_color", "opacity", "class_id"} <= set(out["map_attributes"])
@@ -718,3 +718,51 @@ def test_run_writes_live_snapshots_and_removes_them_at_the_end(tiny_room, tmp_pa
     assert not (out / "live").exists()  # the finished run replaced it
     r = run_cli("blender", "export", "--run", tmp_path / "snap", "--data", tiny_room, "--out", tmp_path / "b.npz")
     assert r.returncode == 0, r.stderr  # a snapshot is what the add-on can import
+
+
+def test_solid_shading_shows_each_gaussians_colour(synthetic_run):
+    """Solid Colours: the evaluated map is one mesh whose active colour attribute (what Solid shading's
+    Attribute colour draws) is display_color, each Gaussian's vertices in its own colour; a query's
+    recolouring keeps it active; off, the map stays instances (no realized copy)."""
+    from blender_addon.build import modifier_input
+    from blender_addon.importers import import_run, run_objects, show_solid_colours
+    from blender_addon.query import colour_by_scores
+
+    run, truth = synthetic_run
+    b = _bundle(run)
+    scene = _fresh_scene()
+    import_run(b, scene, parts=("map",), align=False)
+    (m,) = run_objects(b.info["run"], "map")
+    assert modifier_input(m.modifiers["Gaussians"], "Solid Colours") is True  # 40 Gaussians: on
+    ev = m.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+    assert ev.color_attributes.active_color_name == "display_color"
+    n, per = truth["n"], 42  # the ico sphere at Detail 2
+    assert len(ev.vertices) == n + n * per  # the kept points first, then the realized ellipsoids
+    col = np.empty(4 * len(ev.vertices), np.float32)
+    ev.attributes["display_color"].data.foreach_get("color", col)
+    col = col.reshape(-1, 4)[n:].reshape(n, per, 4)
+    src = np.empty(4 * n, np.float32)
+    m.data.attributes["display_color"].data.foreach_get("color", src)
+    np.testing.assert_allclose(col, np.broadcast_to(src.reshape(n, 1, 4), col.shape), atol=1e-6)
+    colour_by_scores(m, np.linspace(0, 1, n), 0.5)
+    assert m.data.color_attributes.active_color_name == "display_color"
+    modifier_input(m.modifiers["Gaussians"], "Solid Colours", False)
+    m.update_tag()
+    assert len(m.evaluated_get(bpy.context.evaluated_depsgraph_get()).data.vertices) == 0  # instances only
+    assert show_solid_colours(None) == 0  # no screen, nothing to set
+    screen = bpy.context.screen  # the bpy module's factory screen has one 3D view
+    if screen is not None and any(a.type == "VIEW_3D" for a in screen.areas):
+        assert show_solid_colours(screen) == 1
+        v3d = next(a for a in screen.areas if a.type == "VIEW_3D").spaces.active
+        assert v3d.shading.color_type in ("VERTEX", "ATTRIBUTE")
+
+
+def test_splats_render_like_the_core(tiny_run, tiny_room):
+    """A Cycles render of the imported map through the imported camera, with splats, against the core's
+    own render at the same pose: close (PSNR), and much closer than the default ellipsoids."""
+    from blendslam.blender_headless import render_parity
+
+    r = render_parity(tiny_run, tiny_room, frames=2, samples=16)
+    for f in r["frames"]:
+        assert f["splats"] > 24 and f["splats"] > f["ellipsoids"] + 4, {k: v for k, v in f.items() if "image" not in k}
+        assert f["splats"] > f["splats-linear"]  # 3DGS blends display-referred colours
