@@ -766,3 +766,44 @@ def test_splats_render_like_the_core(tiny_run, tiny_room):
     for f in r["frames"]:
         assert f["splats"] > 24 and f["splats"] > f["ellipsoids"] + 4, {k: v for k, v in f.items() if "image" not in k}
         assert f["splats"] > f["splats-linear"]  # 3DGS blends display-referred colours
+
+
+def test_workbench_solid_render_shows_the_colours(tmp_path):
+    """What Solid shading draws, rendered by Workbench (the Solid viewport's engine) with the Attribute colour:
+    a red and a blue Gaussian come out red and blue with Solid Colours, grey without (the former state)."""
+    import imageio.v3 as iio
+
+    from blender_addon.build import Created, gaussian_node_group, modifier_input, points_mesh, set_attribute
+
+    scene = _fresh_scene()
+    c = Created()
+    mesh = points_mesh("two", np.array([[-0.5, 0, 0], [0.5, 0, 0]], np.float32), c)
+    set_attribute(mesh, "scale", "FLOAT_VECTOR", np.full((2, 3), 0.2))
+    set_attribute(mesh, "rotation", "QUATERNION", np.tile([1, 0, 0, 0.0], (2, 1)))
+    set_attribute(mesh, "display_color", "FLOAT_COLOR", np.array([[1, 0, 0, 1], [0, 0, 1, 1.0]]))
+    set_attribute(mesh, "opacity", "FLOAT", np.full(2, 0.9))
+    obj = bpy.data.objects.new("two", mesh)
+    scene.collection.objects.link(obj)
+    mod = obj.modifiers.new("Gaussians", "NODES")
+    mod.node_group = gaussian_node_group(c)
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    scene.collection.objects.link(cam)
+    cam.location, cam.rotation_euler = (0, -4, 0), (np.pi / 2, 0, 0)
+    scene.camera = cam
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "FLAT"
+    scene.display.shading.color_type = "VERTEX"  # the UI's "Attribute"
+    scene.render.resolution_x, scene.render.resolution_y = 64, 48
+    scene.view_settings.view_transform = "Standard"
+    px = {}
+    for solid in (True, False):
+        modifier_input(mod, "Solid Colours", solid)
+        obj.update_tag()
+        scene.render.filepath = str(tmp_path / f"wb-{solid}.png")
+        bpy.ops.render.render(write_still=True)
+        im = iio.imread(scene.render.filepath)[..., :3].astype(int)
+        px[solid] = im[24, 16], im[24, 48]
+    (left, right), (gl, gr) = px[True], px[False]
+    assert left[0] > 200 and left[1] < 30 and left[2] < 30, left     # red
+    assert right[2] > 200 and right[0] < 30 and right[1] < 30, right  # blue
+    assert abs(gl[0] - gl[2]) < 10 and abs(gr[0] - gr[2]) < 10, (gl, gr)  # grey: the colour type has nothing to show
