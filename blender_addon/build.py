@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 NODE_GROUP = "blendslam Gaussians"
-NODE_GROUP_VERSION = 2
+NODE_GROUP_VERSION = 3
 MAT_INSTANCES = "blendslam Gaussians (ellipsoids)"
 MAT_POINTS = "blendslam Gaussians (points)"
 MAT_SPLATS = "blendslam Gaussians (splats)"
@@ -215,7 +215,7 @@ def gaussian_node_group(created: Created):
 
     Inputs: Ellipsoids (on: an ico sphere per Gaussian, rotated by the ``rotation`` quaternion
     attribute and scaled by ``scale`` x Size; off: points of radius Size x mean scale), Min Opacity
-    (drop fainter Gaussians), Cut Normal / Cut Height (drop points with dot(position, normal) >
+    (drop fainter Gaussians), Hide Sky (drop those whose ``sky`` attribute is set: S3PO-GS' sky), Cut Normal / Cut Height (drop points with dot(position, normal) >
     height, in the object's coordinates: a cutaway, e.g. a room's ceiling), Detail (ico sphere
     subdivisions), Solid Colours (ellipsoids realized into one mesh that keeps the input's active
     colour attribute, so Solid shading with Attribute colour shows each Gaussian's colour; costs
@@ -234,6 +234,7 @@ def gaussian_node_group(created: Created):
     _socket(ng, "Ellipsoids", "NodeSocketBool", True)
     _socket(ng, "Size", "NodeSocketFloat", 1.5, 0.0, 100.0)
     _socket(ng, "Min Opacity", "NodeSocketFloat", 0.0, 0.0, 1.0)
+    _socket(ng, "Hide Sky", "NodeSocketBool", False)
     _socket(ng, "Cut Normal", "NodeSocketVector", (0.0, 0.0, 1.0))
     _socket(ng, "Cut Height", "NodeSocketFloat", 1.0e6)
     _socket(ng, "Detail", "NodeSocketInt", 1, 0, 4)
@@ -267,7 +268,8 @@ def gaussian_node_group(created: Created):
     drop = N.new("GeometryNodeDeleteGeometry")
     drop.domain = "POINT"
     L.new(gi.outputs["Geometry"], drop.inputs["Geometry"])
-    L.new(math("MAXIMUM", faint, cut), drop.inputs["Selection"])
+    sky = math("MULTIPLY", attr("sky", "INT"), gi.outputs["Hide Sky"])  # the attribute is 0 where absent
+    L.new(math("MAXIMUM", math("MAXIMUM", faint, cut), sky), drop.inputs["Selection"])
     kept = drop.outputs["Geometry"]
     scale = attr("scale", "FLOAT_VECTOR")
     ico = N.new("GeometryNodeMeshIcoSphere")

@@ -97,6 +97,8 @@ def load_bundle(src) -> Bundle:
     if len(arrays["keyframe_rows"]) and (arrays["keyframe_rows"].max() >= len(arrays["frame_ids"])
                                          or arrays["keyframe_rows"].min() < 0):
         raise BundleError(f"{name}: keyframe rows out of range")
+    if "sky" in arrays and (np.asarray(arrays["sky"]).shape != (len(m),) or np.asarray(arrays["sky"]).dtype.kind not in "uib"):
+        raise BundleError(f"{name}: 'sky' must be [{len(m)}] integers, got {np.asarray(arrays['sky']).shape}")
     if ("scene_points" in arrays) != ("scene_colors" in arrays) or \
             ("scene_points" in arrays and arrays["scene_points"].shape != arrays["scene_colors"].shape):
         raise BundleError(f"{name}: scene points and colours disagree")

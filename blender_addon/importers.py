@@ -87,6 +87,8 @@ def import_map(b: Bundle, root, coll, run: str, created: Created, ellipsoids: bo
     set_attribute(mesh, "display_color", "FLOAT_COLOR", col)
     set_attribute(mesh, "opacity", "FLOAT", b.opacities)
     set_attribute(mesh, "class_id", "INT", b.class_ids)
+    if b.has("sky"):  # S3PO-GS' sky Gaussians (the node group's Hide Sky drops them)
+        set_attribute(mesh, "sky", "INT", np.asarray(b.sky, np.int32))
     mesh.update()
     obj = _child(link(_tag(created.add(bpy.data.objects.new(mesh.name, mesh)), run, "map"), coll), root)
     obj["blendslam_class_names"] = json.dumps(b.info.get("class_names", {}))

@@ -554,6 +554,8 @@ def map_arrays(obj) -> dict:
            "colors": linear_to_srgb(get("color", 4)[:, :3]), "opacities": get("opacity", 1)}
     if "class_id" in me.attributes:
         out["class_ids"] = get("class_id", 1)
+    if "sky" in me.attributes:
+        out["sky"] = get("sky", 1).astype(np.uint8)
     return out
 
 

@@ -16,6 +16,7 @@ Bundle keys (F trajectory rows, K keyframes, N Gaussians, G ground-truth poses, 
     info                 str (JSON)   run, name, data, kind, system, has_gt, camera, metrics, messages, ...
     means [N, 3] f4      scales [N, 3] f4 (std devs, m)   rotations [N, 4] f4 (w, x, y, z)
     colors [N, 3] f4     (sRGB in [0, 1])                 opacities [N] f4   class_ids [N] i4
+    sky [N] u1           (optional: 1 = a sky Gaussian of S3PO-GS, map.ply's ``sky``; absent = none)
     frame_ids [F] i4     camera_matrix_world [F, 4, 4] f8 (Blender camera matrix_world, estimate world)
     T_world_cam [F, 4, 4] f8 (OpenCV axes, as in trajectory.txt)
     keyframe_rows [K] i4 frustums [K, 5, 3] f8 (apex + 4 image corners at frustum depth, estimate world)
@@ -137,8 +138,11 @@ def _map_arrays(run: Path, map_p: Path | None = None) -> dict:
     bad = ~(np.isfinite(means).all(1) & np.isfinite(scales).all(1) & np.isfinite(rots).all(1) & np.isfinite(opas))
     if bad.any():
         raise FormatError(f"{map_p}: {int(bad.sum())} of {len(gm)} Gaussians have non-finite values")
-    return {"means": means, "scales": scales, "rotations": rots.astype(np.float32), "colors": cols, "opacities": opas,
-            "class_ids": c(gm.class_ids).astype(np.int32)}
+    out = {"means": means, "scales": scales, "rotations": rots.astype(np.float32), "colors": cols, "opacities": opas,
+           "class_ids": c(gm.class_ids).astype(np.int32)}
+    if gm.sky is not None:
+        out["sky"] = c(gm.sky).astype(np.uint8)
+    return out
 
 
 def _trajectory(run: Path, seq, messages: list) -> tuple:
@@ -209,6 +213,7 @@ def ply_from_map_bundle(bundle_path, out, sh_degree: int = 0) -> int:
         z = np.load(bundle_path)
         arrays = {k: np.asarray(z[k], np.float64) for k in ("means", "scales", "rotations", "colors", "opacities")}
         cid = np.asarray(z["class_ids"], np.int64) if "class_ids" in z.files else None
+        sky = np.asarray(z["sky"]) != 0 if "sky" in z.files else None
     except (OSError, ValueError, KeyError) as e:
         raise FormatError(f"{bundle_path}: not a map bundle from the add-on ({e})") from None
     n = len(arrays["means"])
@@ -221,7 +226,8 @@ def ply_from_map_bundle(bundle_path, out, sh_degree: int = 0) -> int:
     t = lambda k: torch.tensor(arrays[k], dtype=torch.float32)  # noqa: E731
     gm = GaussianMap.create(t("means"), scales=t("scales"), rotations=t("rotations"),
                             colors=t("colors").clamp(0, 1), opacities=t("opacities").clamp(1e-6, 1 - 1e-6),
-                            class_ids=torch.tensor(cid) if cid is not None else None)
+                            class_ids=torch.tensor(cid) if cid is not None else None,
+                            sky=torch.from_numpy(sky) if sky is not None and sky.shape == (n,) else None)
     with atomic_path(Path(out)) as tmp:
         gm.save_ply(tmp, sh_degree=sh_degree)
     return n

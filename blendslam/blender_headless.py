@@ -114,7 +114,13 @@ def build_blend(run, out_blend, data=None, preview=None, resolution: tuple[int, 
         w = W // panels
         # frame the reconstruction and its path (in the world they were imported into)
         M = np.array(run_objects(runkey, "map")[0].matrix_world)
-        est = np.concatenate([b.means.astype(np.float64), b.camera_matrix_world[:, :3, 3]])
+        solid = ~(np.asarray(b.sky) != 0) if b.has("sky") else np.ones(b.n, bool)  # the sky neither framed nor drawn
+        est = np.concatenate([b.means[solid].astype(np.float64), b.camera_matrix_world[:, :3, 3]])
+        if b.has("sky"):
+            from blender_addon.build import modifier_input
+
+            for o in run_objects(runkey, "map"):
+                modifier_input(o.modifiers["Gaussians"], "Hide Sky", True)
         frame_pts = transform_points(M, est)
         if len(frame_pts) == 0:
             raise BlendslamError(f"{run}: nothing to render (no Gaussians, no trajectory)")

@@ -9,7 +9,8 @@ Files:
   * ``save_ply`` / ``load_ply``: the INRIA 3DGS layout (``x y z nx ny nz f_dc_0..2 [f_rest_*]
     opacity scale_0..2 rot_0..3``, float32, opacity as a logit, scales as logs, rot_0 = w), so
     standard splat viewers open it; SH degree 0 by default (``sh_degree=3`` pads f_rest_0..44 for
-    the INRIA code); extra ``class_id`` (int) property; our normals in nx ny nz; features in a
+    the INRIA code); extra ``class_id`` (int) property and, for maps that flag them, ``sky`` (uchar, 1 =
+    a sky / background Gaussian: drawn, but no surface); our normals in nx ny nz; features in a
     sidecar ``<name>.features.npy``. ``load_ply`` also reads SuperSplat's compressed PLY.
   * ``save_state`` / ``load_state``: lossless ``.npz`` of every field including the statistics.
 """
@@ -43,6 +44,7 @@ class GaussianMap:
     weight: torch.Tensor         # [N] accumulated fusion weight
     kf_birth: torch.Tensor       # [N] int64 keyframe that created the Gaussian (-1 = none)
     features: torch.Tensor | None = None  # [N, D] fixed per-Gaussian features (open-set queries)
+    sky: torch.Tensor | None = None       # [N] bool: sky / background Gaussians (no surface; S3PO-GS); None = none
 
     # ------------------------------------------------------------------ construction
     @staticmethod
@@ -52,7 +54,7 @@ class GaussianMap:
 
     @staticmethod
     def create(means, scales=None, rotations=None, colors=None, opacities=None, normals=None, class_ids=None,
-               features=None, kf_birth: int | torch.Tensor = -1) -> "GaussianMap":
+               features=None, kf_birth: int | torch.Tensor = -1, sky=None) -> "GaussianMap":
         means = torch.as_tensor(means)
         n, dt, dev = means.shape[0], means.dtype if means.is_floating_point() else torch.float32, means.device
         means = means.to(dt)
@@ -73,9 +75,16 @@ class GaussianMap:
             weight=torch.zeros(n, dtype=dt, device=dev),
             kf_birth=kb.expand(n).clone() if kb.dim() == 0 else kb,
             features=f(features, None),
+            sky=None if sky is None else torch.as_tensor(sky, dtype=torch.bool, device=dev),
         )
         m.validate()
         return m
+
+    def sky_mask(self) -> torch.Tensor:
+        """[N] bool: the sky Gaussians (all False for a map without the flag)."""
+        if self.sky is None:
+            return torch.zeros(len(self), dtype=torch.bool, device=self.means.device)
+        return self.sky
 
     # ------------------------------------------------------------------ invariants
     def _per_gaussian(self):
@@ -92,14 +101,13 @@ class GaussianMap:
                 raise ValueError(f"GaussianMap.{name} has {t.shape[0]} rows, means has {n}")
             if name in expect and tuple(t.shape[1:]) != (expect[name],):
                 raise ValueError(f"GaussianMap.{name} must be [N, {expect[name]}], got {tuple(t.shape)}")
-            if name in ("opacities", "class_ids", "n_obs", "weight", "kf_birth") and t.dim() != 1:
+            if name in ("opacities", "class_ids", "n_obs", "weight", "kf_birth", "sky") and t.dim() != 1:
                 raise ValueError(f"GaussianMap.{name} must be [N], got {tuple(t.shape)}")
 
     # ------------------------------------------------------------------ editing (new maps, fields aligned)
     def select(self, idx) -> "GaussianMap":
         """Gaussians at ``idx`` (a bool mask [N] or integer indices)."""
-        return GaussianMap(**{name: t[idx] for name, t in self._per_gaussian()},
-                           **({} if self.features is not None else {"features": None}))
+        return GaussianMap(**{"features": None, "sky": None, **{name: t[idx] for name, t in self._per_gaussian()}})
 
     def remove(self, mask) -> "GaussianMap":
         return self.select(~torch.as_tensor(mask, dtype=torch.bool, device=self.means.device))
@@ -110,6 +118,8 @@ class GaussianMap:
         out = {}
         for fl in fields(self):
             a, b = getattr(self, fl.name), getattr(other, fl.name)
+            if fl.name == "sky":  # a map without the flag has no sky Gaussians
+                a, b = (None, None) if a is None and b is None else (self.sky_mask(), other.sky_mask())
             out[fl.name] = None if a is None else torch.cat([a, b.to(a.device, a.dtype)])
         return GaussianMap(**out)
 
@@ -171,6 +181,7 @@ class GaussianMap:
         for name, t in self._per_gaussian():
             out[name] = t.to(device=device, dtype=dtype if (dtype is not None and t.is_floating_point()) else None)
         out.setdefault("features", None)
+        out.setdefault("sky", None)
         return GaussianMap(**out)
 
     def render(self, camera, T_world_cam, **kw):
@@ -190,7 +201,7 @@ class GaussianMap:
         n_rest = 3 * ((sh_degree + 1) ** 2 - 1)
         names = (["x", "y", "z", "nx", "ny", "nz"] + [f"f_dc_{i}" for i in range(3)] + [f"f_rest_{i}" for i in range(n_rest)]
                  + ["opacity"] + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)])
-        dtype = [(k, "<f4") for k in names] + [("class_id", "<i4")]
+        dtype = [(k, "<f4") for k in names] + [("class_id", "<i4")] + ([("sky", "u1")] if self.sky is not None else [])
         v = np.zeros(n, dtype)
         c = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
         P, N, C = c(self.means), c(self.normals), c(self.colors)
@@ -206,6 +217,8 @@ class GaussianMap:
         for i in range(4):
             v[f"rot_{i}"] = R[:, i]
         v["class_id"] = c(self.class_ids).astype(np.int32)
+        if self.sky is not None:  # S3PO-GS' sky Gaussians: 1 (viewers ignore the property)
+            v["sky"] = self.sky.cpu().numpy().astype(np.uint8)
         write_ply(path, v, comments=[f"blendslam Gaussian map (INRIA 3DGS layout, SH degree {sh_degree}"
                                      + (")" if sh_degree == 0 else "; the colour is degree 0, f_rest zero)")])
         side = path.with_suffix(".features.npy")
@@ -247,6 +260,7 @@ class GaussianMap:
         side = path.with_suffix(".features.npy")
         if side.exists():
             feats = load_features_file(side, len(v))
+        sky = (v["sky"] != 0) if "sky" in v.dtype.names else None
         m = GaussianMap.create(
             torch.tensor(col("x", "y", "z"), dtype=dtype),
             scales=torch.tensor(scales, dtype=dtype),
@@ -256,6 +270,7 @@ class GaussianMap:
             normals=torch.tensor(col("nx", "ny", "nz"), dtype=dtype) if has_n else None,
             class_ids=torch.tensor(cid) if cid is not None else None,
             features=torch.tensor(feats, dtype=dtype) if feats is not None else None,
+            sky=torch.from_numpy(np.ascontiguousarray(sky)) if sky is not None else None,
         )
         return m
 
@@ -282,7 +297,7 @@ class GaussianMap:
             raise
         except Exception as e:  # zipfile / zlib / pickle / truncation errors of a corrupt file
             raise FormatError(f"{path}: unreadable map state ({type(e).__name__}: {' '.join(str(e).split())[:120]})") from None
-        missing = [fl.name for fl in fields(GaussianMap) if fl.name not in arrays and fl.name != "features"]
+        missing = [fl.name for fl in fields(GaussianMap) if fl.name not in arrays and fl.name not in ("features", "sky")]
         if missing:
             raise FormatError(f"{path}: map state lacks {', '.join(missing)}")
         for name, a in arrays.items():
@@ -294,8 +309,8 @@ class GaussianMap:
         if rot.ndim == 2 and rot.shape[1] == 4 and len(rot) and float(np.linalg.norm(rot, axis=1).min()) < 1e-8:
             raise FormatError(f"{path}: zero rotation quaternions")
         try:
-            m = GaussianMap(**{k: torch.from_numpy(np.ascontiguousarray(a)).to(device) for k, a in arrays.items()},
-                            **({} if "features" in arrays else {"features": None}))
+            m = GaussianMap(**{"features": None, "sky": None,
+                               **{k: torch.from_numpy(np.ascontiguousarray(a)).to(device) for k, a in arrays.items()}})
             m.validate()
         except (ValueError, TypeError) as e:
             raise FormatError(f"{path}: inconsistent map state ({e})") from None

@@ -807,3 +807,42 @@ def test_workbench_solid_render_shows_the_colours(tmp_path):
     assert left[0] > 200 and left[1] < 30 and left[2] < 30, left     # red
     assert right[2] > 200 and right[0] < 30 and right[1] < 30, right  # blue
     assert abs(gl[0] - gl[2]) < 10 and abs(gr[0] - gr[2]) < 10, (gl, gr)  # grey: the colour type has nothing to show
+
+
+def test_sky_gaussians_reach_the_scene_and_hide(tmp_path):
+    """map.ply's sky flag: a `sky` attribute on the imported mesh, Hide Sky drops those Gaussians, and the
+    export back to a PLY keeps the flag."""
+    from blender_addon.build import modifier_input
+    from blender_addon.importers import import_run, run_objects
+    from blendslam.blender_bundle import ply_from_map_bundle
+    from slam_core.gaussians import GaussianMap
+
+    rng = np.random.default_rng(1)
+    n = 12
+    sky = np.zeros(n, bool)
+    sky[:5] = True
+    GaussianMap.create(rng.normal(size=(n, 3)), scales=np.full((n, 3), 0.05), sky=sky).save_ply(tmp_path / "s.ply")
+    b = _bundle(tmp_path / "s.ply")
+    assert b.sky.tolist() == sky.astype(int).tolist()
+    scene = _fresh_scene()
+    import_run(b, scene, parts=("map",), align=False)
+    (m,) = run_objects(b.info["run"], "map")
+    got = np.empty(n, np.int32)
+    m.data.attributes["sky"].data.foreach_get("value", got)
+    assert got.tolist() == sky.astype(int).tolist()
+    mod = m.modifiers["Gaussians"]
+    modifier_input(mod, "Solid Colours", True)
+    counts = {}
+    for hide in (False, True):
+        modifier_input(mod, "Hide Sky", hide)
+        m.update_tag()
+        counts[hide] = len(m.evaluated_get(bpy.context.evaluated_depsgraph_get()).data.vertices)
+    per = 42 + 1  # a realized ico sphere (Detail 2) + the kept point
+    assert counts == {False: n * per, True: (n - 5) * per}
+    from blender_addon.ops import map_arrays
+
+    arrays = map_arrays(m)
+    assert arrays["sky"].tolist() == sky.astype(int).tolist()
+    np.savez(tmp_path / "back.npz", **arrays)
+    ply_from_map_bundle(tmp_path / "back.npz", tmp_path / "back.ply")
+    assert GaussianMap.load_ply(tmp_path / "back.ply").sky.tolist() == sky.tolist()

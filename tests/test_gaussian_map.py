@@ -194,3 +194,34 @@ def test_map_renders_through_the_rasterizer():
     m = make_map()
     out = m.render(PinholeCamera(64, 48, 50.0, 50.0, 31.5, 23.5), torch.eye(4), topk=2)
     assert out.color.shape == (48, 64, 3) and float(out.alpha.max()) > 0.5
+
+
+def test_sky_flag_round_trips_and_stays_aligned(tmp_path):
+    """S3PO-GS' sky Gaussians: a `sky` uchar in map.ply (only for maps that flag them), kept by the state file,
+    select, concat (a map without the flag has none) and to(); old state files (no sky) still load."""
+    import torch
+
+    rng = np.random.default_rng(0)
+    n = 10
+    sky = np.zeros(n, bool)
+    sky[[1, 4, 9]] = True
+    m = GaussianMap.create(rng.normal(size=(n, 3)), scales=np.full((n, 3), 0.1), sky=sky)
+    m.save_ply(tmp_path / "m.ply")
+    from slam_core.io.ply import read_ply_elements
+
+    v = read_ply_elements(tmp_path / "m.ply")["vertex"]
+    assert v.dtype["sky"] == np.uint8 and v["sky"].tolist() == sky.astype(int).tolist()
+    back = GaussianMap.load_ply(tmp_path / "m.ply")
+    assert back.sky.dtype == torch.bool and back.sky.numpy().tolist() == sky.tolist()
+    m.save_state(tmp_path / "m.npz")
+    assert GaussianMap.load_state(tmp_path / "m.npz").sky.numpy().tolist() == sky.tolist()
+    assert m.select(torch.tensor([1, 2])).sky.tolist() == [True, False]
+    plain = GaussianMap.create(rng.normal(size=(3, 3)))
+    assert plain.sky is None and plain.sky_mask().tolist() == [False] * 3
+    both = m.concat(plain)
+    assert both.sky.tolist() == sky.tolist() + [False] * 3 and len(both) == 13
+    assert plain.concat(plain).sky is None and m.to(dtype=torch.float64).sky.tolist() == sky.tolist()
+    plain.save_ply(tmp_path / "p.ply")  # no flag: no property (the file as before)
+    assert "sky" not in read_ply_elements(tmp_path / "p.ply")["vertex"].dtype.names
+    plain.save_state(tmp_path / "p.npz")
+    assert GaussianMap.load_state(tmp_path / "p.npz").sky is None

@@ -169,3 +169,16 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
         assert ok.returncode == 0, ok.stderr
         lp = json.loads(ok.stdout.strip().splitlines()[-1])
         assert 0 < lp["lpips"] < 1 and lp["lpips_net"] == "alex" and lp["psnr"] == pytest.approx(res["psnr"])
+    # sky Gaussians far behind the scene: flagged, they leave the map metrics alone; unflagged, they count
+    from slam_core.metrics.evaluate import evaluate_run
+
+    far = GaussianMap.create(torch.tensor(Pe[:50] * 40.0, dtype=torch.float32), scales=torch.full((50, 3), 1e-5),
+                             sky=torch.ones(50, dtype=torch.bool))
+    gm.concat(far).save_ply(run / "map.ply")
+    flagged = evaluate_run(run, BlendslamSequence(indoor_seq), plots=False)
+    assert flagged["sky_gaussians"] == 50 and flagged["map_gaussians"] == len(P) + 50
+    assert flagged["accuracy_m"] == pytest.approx(res["accuracy_m"], abs=1e-9) and flagged["f1_20cm"] == res["f1_20cm"]
+    unflagged = gm.concat(GaussianMap.create(far.means, scales=far.scales))
+    unflagged.save_ply(run / "map.ply")
+    counted = evaluate_run(run, BlendslamSequence(indoor_seq), plots=False)
+    assert counted["sky_gaussians"] == 0 and counted["accuracy_m"] > 10 * max(res["accuracy_m"], 1e-3)

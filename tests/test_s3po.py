@@ -153,6 +153,14 @@ def test_s3po_end_to_end_with_ablations_and_baseline(drive_tiny, tmp_path):
     assert "s_per_frame" not in res["S3PO-GS"] and res["S3PO-GS"]["ms_per_frame"] > 0
     # the full system tracks the tiny drive: Sim(3) ATE within 10% of the path
     assert res["S3PO-GS"]["ate_pct_path"] < 10.0
+    # its sky Gaussians are flagged in map.ply and left out of the map metrics (counted beside them)
+    from slam_core.gaussians import GaussianMap
+
+    for sub in (out, out / "baselines" / "naive"):
+        gm = GaussianMap.load_ply(sub / "map.ply")
+        met = json.loads((sub / "metrics.json").read_text())
+        assert gm.sky is not None and met["sky_gaussians"] == int(gm.sky.sum()) and met["map_gaussians"] == len(gm)
+    assert json.loads((out / "metrics.json").read_text())["sky_gaussians"] > 0  # a street has sky
 
 
 class _NoMatchPrior:

@@ -166,9 +166,13 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
         from slam_core.gaussians import GaussianMap
 
         gm = GaussianMap.load_ply(map_p)
+        # sky Gaussians (flagged in map.ply by S3PO-GS) are drawn but have no surface: left out of the map metrics
+        sky = gm.sky_mask()
+        surf = gm.remove(sky) if bool(sky.any()) else gm
+        res["sky_gaussians"] = int(sky.sum())
         # the reconstruction: each Gaussian's mean and 8 points at 1 sigma in its plane (a GMM map's
         # surface; for point-sized Gaussians these collapse onto the mean)
-        P0, N0, _ = gm.surface_samples()
+        P0, N0, _ = surf.surface_samples()
         P = s * P0 @ R.T + t
         N = N0 @ R.T
         eval_frames = sorted(set(ig.tolist()))[:: max(1, len(ig) // 50)]
@@ -186,11 +190,11 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
             rec = reconstruction_metrics(P, gt[0], N, gt[1], complete_mask=gt[3])
             res.update(rec)
             res["map_gaussians"] = len(gm)
-            if gt[2] is not None and bool((gm.class_ids >= 0).any()):
+            if gt[2] is not None and bool((surf.class_ids >= 0).any()):
                 from scipy.spatial import cKDTree
 
-                labelled = np.tile(gm.class_ids.numpy() >= 0, 9)
-                cls_rep = np.tile(gm.class_ids.numpy(), 9)
+                labelled = np.tile(surf.class_ids.numpy() >= 0, 9)
+                cls_rep = np.tile(surf.class_ids.numpy(), 9)
                 G_seen = gt[0] if gt[3] is None else gt[0][gt[3]]
                 cls_seen = gt[2] if gt[3] is None else gt[2][gt[3]]
                 _, j = cKDTree(P[labelled]).query(G_seen)  # each seen GT point takes its nearest Gaussian's class

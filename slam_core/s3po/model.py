@@ -210,6 +210,7 @@ class TrainableGaussians:
         R = quat_to_rotmat(q)
         n = torch.gather(R, 2, s.argmin(-1)[:, None, None].expand(-1, 3, 1))[..., 0]
         gm = GaussianMap.create(self.raw["means"].detach().clone(), s.clone(), q, self.colors.detach(),
-                                self.opacities.detach(), normals=n, kf_birth=self.kf_birth.clone())
+                                self.opacities.detach(), normals=n, kf_birth=self.kf_birth.clone(),
+                                sky=self.far.clone())  # flagged in map.ply ("sky"): the evaluation leaves them out
         gm.n_obs = self.n_obs.clone()
         return gm
