@@ -185,11 +185,15 @@ def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_f
         "path_length_m": float(np.sum(np.linalg.norm(np.diff(traj.positions, axis=0), axis=1))),
         "layout": {k: v for k, v in layout.info.items() if k not in ("lane_path",)},
     }
+    effects = _effects_meta(cfg)
+    if effects:
+        extra["sensor_effects"] = effects
+    dist = cfg.distortion_model()
     n_points = 0
     if start == 0 or not (out / "scene_points.ply").is_file():
         writer.write_meta(params, 0, cfg.frames, False, extra)  # first: a folder resumable from its first byte
         writer.prepare()
-        writer.write_static(camera, layout)
+        writer.write_static(camera, layout, dist.intrinsics() if dist is not None else None)
         n_points = writer.write_scene_points(layout, cfg.surface_density, cfg.seed)
         extra["scene_points"] = n_points
         writer.write_meta(params, 0, cfg.frames, False, extra)
@@ -203,7 +207,9 @@ def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_f
     scene = reset_scene()
     build_scene(layout)
     clip = 150.0 if cfg.kind == "indoor" else 2000.0
-    cam_obj = add_camera(scene, camera, clip_end=clip)
+    render_camera = camera if dist is None else PinholeCamera(
+        dist.render_width, dist.render_height, camera.fx, camera.fy, dist.render_cx, dist.render_cy)
+    cam_obj = add_camera(scene, render_camera, clip_end=clip)
     rs = RenderSettings.preset(cfg.preset, samples=cfg.samples, denoise=cfg.denoise, seed=cfg.seed)
     rs.threads = threads
     configure(scene, rs)
@@ -231,17 +237,75 @@ def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_f
     return GenerateResult(out, cfg.frames, True, bar.rate(), n_points)
 
 
-def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar, on_frame, stop):
-    from synth.blender.render import render_frame
-    from synth.blender.scene import set_camera_pose
+def _effects_meta(cfg) -> dict:
+    """meta.json's ``sensor_effects``: what each effect that is on did (docs/dataset-format.md)."""
+    out = {}
+    if cfg.noise is not None:
+        out["noise"] = {"full_well_e": cfg.noise[0], "read_noise_e": cfg.noise[1], "domain": "linear light",
+                        "model": "Poisson(value x full_well) + Normal(0, read), / full_well, then sRGB, 8 bit",
+                        "seed": "SeedSequence([seed, 5005, frame])"}
+    if cfg.exposure is not None:
+        out["exposure"] = {"stops": cfg.exposure[0], "white_balance": cfg.exposure[1], "file": "exposure.txt",
+                           "domain": "linear light, before noise"}
+    if cfg.distortion is not None:
+        d = cfg.distortion_model()
+        out["distortion"] = {"model": "opencv radial-tangential", "coeffs": d.coeffs, "file": "intrinsics.json",
+                             "pinhole_render": [d.render_width, d.render_height], "render_offset": [d.left, d.top]}
+    sh = cfg.shutter()
+    if sh.active:
+        out["shutter"] = {**sh.describe(cfg.fps),
+                          "geometry": ("depth, normals and labels: a second, unblurred render at each row's "
+                                       "mid-exposure" if sh.blurred else "depth, normals and labels: the same "
+                                       "render, each row at its own instant")}
+    return out
 
-    for i in range(start, cfg.frames):
-        T = traj.T_world_cam[i]
+
+def _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir):
+    """Render frame ``i`` (with the shutter's camera motion): -> RenderedFrame, the pose of each row [H, 3, 3]."""
+    from synth.blender.render import RenderedFrame, render_frame, render_geometry
+    from synth.blender.scene import key_camera_motion, set_camera_pose
+
+    T = traj.T_world_cam[i]
+    exr = tmpdir / f"frame{i:06d}.exr"
+    sh = cfg.shutter()
+    if not sh.active:
         set_camera_pose(cam_obj, T)
-        fr = render_frame(scene, tmpdir / f"frame{i:06d}.exr")
-        normal_cam = (fr.normal_world.reshape(-1, 3) @ T[:3, :3]).reshape(fr.normal_world.shape)
-        writer.write_frame(i, fr.rgb, fr.depth, normal_cam, fr.instance, class_of[fr.instance])
+        return render_frame(scene, exr), T[None, :3, :3]
+    t = float(traj.timestamps[i])
+    key_camera_motion(scene, cam_obj, i, sh.key_offsets(), spline(sh.key_times(t, cfg.fps)))
+    fr = render_frame(scene, exr)
+    if sh.blurred:  # depth, normals and labels from an unblurred render at each row's mid-exposure
+        sharp = sh.sharp()
+        key_camera_motion(scene, cam_obj, i, sharp.key_offsets(), spline(sharp.key_times(t, cfg.fps)))
+        geo = render_geometry(scene, exr, sharp.cycles())
+        fr = RenderedFrame(fr.rgb, geo.depth, geo.normal_world, geo.instance, fr.rgb_linear)
+    R_rows = spline(sh.row_times(t, cfg.fps))[:, :3, :3] if sh.readout > 0 else T[None, :3, :3]
+    return fr, R_rows
+
+
+def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar, on_frame, stop):
+    from synth.blender.render import configure_shutter
+    from synth.effects import FrameEffects, PoseSpline
+
+    effects = FrameEffects(cfg, traj.timestamps)
+    sh = cfg.shutter()
+    spline = None
+    if sh.active:
+        configure_shutter(scene, sh.cycles())
+        spline = PoseSpline(traj.timestamps, traj.T_world_cam)
+    for i in range(start, cfg.frames):
+        fr, R_rows = _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir)
+        rgb, depth, normal_world, instance = fr.rgb, fr.depth, fr.normal_world, fr.instance
+        if effects.any:
+            rgb, depth, normal_world, instance = effects.apply(i, fr.rgb_linear, depth, normal_world, instance)
+        if len(R_rows) == 1:
+            normal_cam = (normal_world.reshape(-1, 3) @ R_rows[0]).reshape(normal_world.shape)
+        else:  # rolling shutter: each row in its own camera frame
+            normal_cam = np.einsum("vuj,vjk->vuk", normal_world, R_rows)
+        writer.write_frame(i, rgb, depth, normal_cam, instance, class_of[instance])
         writer.write_index_files(traj.timestamps, traj.T_world_cam, i + 1)
+        if effects.gain is not None:
+            writer.write_exposure(traj.timestamps, effects.gain, effects.wb, i + 1)
         writer.write_meta(params, i + 1, cfg.frames, i + 1 == cfg.frames, extra)
         bar.update()
         if on_frame is not None:

@@ -33,6 +33,20 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace what --out holds (a finished or interrupted sequence)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object (frames, frames/s, scene points) last")
+    g = p.add_argument_group("sensor effects (all off by default; docs/dataset-format.md, Sensor effects)")
+    g.add_argument("--noise", default=None, metavar="FULL_WELL[:READ]",
+                   help="shot noise (Poisson, FULL_WELL electrons at linear 1.0) + read noise (READ electrons "
+                        "sd, default 2), e.g. 4000:3")
+    g.add_argument("--exposure", default=None, metavar="STOPS[:WB]",
+                   help="auto-exposure-like gain curve within +-STOPS and white-balance drift within 1+-WB "
+                        "(default 0.05); per-frame factors in exposure.txt, e.g. 1:0.05")
+    g.add_argument("--distortion", default=None, metavar="k1,k2[,p1,p2[,k3]]",
+                   help="OpenCV radial-tangential lens distortion (coefficients in intrinsics.json); a leading "
+                        "minus needs the = form: --distortion=-0.2,0.05")
+    g.add_argument("--motion-blur", type=float, default=None, metavar="SHUTTER",
+                   help="motion blur: exposure as a fraction of the frame interval (0, 1]")
+    g.add_argument("--rolling-shutter", type=float, default=None, metavar="DURATION",
+                   help="rolling shutter: top-to-bottom readout as a fraction of the frame interval (0, 1]")
     p.add_argument("--imu", type=float, default=None, metavar="HZ",
                    help="also write a simulated IMU at HZ (e.g. 200) into imu0/ (blendslam imu SEQ does it later)")
 
@@ -43,7 +57,9 @@ def config_from_args(a):
     w, h = parse_resolution(a.resolution)
     return GenerateConfig(kind=a.kind, frames=a.frames, seed=a.seed, width=w, height=h, samples=a.samples,
                           denoise=a.denoise, preset=a.preset, trajectory=a.trajectory, texture=a.texture,
-                          fps=a.fps, hfov_deg=a.hfov_deg, surface_density=a.surface_density)
+                          fps=a.fps, hfov_deg=a.hfov_deg, surface_density=a.surface_density,
+                          noise=a.noise, exposure=a.exposure, distortion=a.distortion, motion_blur=a.motion_blur,
+                          rolling_shutter=a.rolling_shutter)
 
 
 def run_generate(a) -> int:

@@ -47,6 +47,12 @@ class GenerateConfig:
     fps: float | None = None
     hfov_deg: float | None = None
     surface_density: float | None = None  # scene_points.ply samples per m^2
+    # sensor effects (synth/effects.py), all off by default; an unset one is left out of params
+    noise: list | None = None             # [full_well_e, read_noise_e]
+    exposure: list | None = None          # [stops, wb]
+    distortion: list | None = None        # [k1, k2, p1, p2, k3]
+    motion_blur: float | None = None      # exposure, fraction of the frame interval
+    rolling_shutter: float | None = None  # readout top -> bottom, fraction of the frame interval
 
     def resolved(self) -> "GenerateConfig":
         """Validate and fill the kind's defaults; raises GenerateError with a one-line reason."""
@@ -80,7 +86,53 @@ class GenerateConfig:
             raise GenerateError(f"bad resolution {c.width}x{c.height}: width and height must be 16..8192")
         if c.seed < 0 or c.seed >= 2**32:
             raise GenerateError(f"--seed must be in 0..2^32-1, got {c.seed}")
+        _resolve_effects(c)
         return c
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The sequence's identity (meta.json params): effects that are off are left out, so a sequence
+        without effects has the params (and meta.json) it had before effects existed."""
+        return {k: v for k, v in asdict(self).items() if not (k in EFFECTS and v is None)}
+
+    def shutter(self):
+        from synth.effects import Shutter
+
+        return Shutter(self.motion_blur or 0.0, self.rolling_shutter or 0.0, self.height)
+
+    def distortion_model(self):
+        """synth.effects.Distortion of this camera, or None."""
+        if self.distortion is None:
+            return None
+        from synth.effects import Distortion
+
+        fx = self.width / (2.0 * math.tan(math.radians(self.hfov_deg) / 2.0))
+        return Distortion(self.width, self.height, fx, self.width / 2 - 0.5, self.height / 2 - 0.5, self.distortion)
+
+
+EFFECTS = ("noise", "exposure", "distortion", "motion_blur", "rolling_shutter")
+
+
+def _resolve_effects(c: GenerateConfig) -> None:
+    """Parse (CLI text) and check the sensor effects in place; one-line GenerateError on a bad value."""
+    from synth import effects as E
+
+    try:
+        if c.noise is not None:
+            c.noise = E.parse_noise(c.noise)
+        if c.exposure is not None:
+            c.exposure = E.parse_exposure(c.exposure)
+        if c.distortion is not None:
+            d = c.distortion
+            c.distortion = E.parse_distortion(d if isinstance(d, str) else ",".join(map(str, d)))
+            if not any(c.distortion):
+                raise E.EffectError("--distortion: all coefficients are 0 (leave the flag out for a pinhole)")
+        if c.motion_blur is not None:
+            c.motion_blur = E.check_fraction(c.motion_blur, "motion-blur")
+        if c.rolling_shutter is not None:
+            c.rolling_shutter = E.check_fraction(c.rolling_shutter, "rolling-shutter")
+        if c.distortion is not None and c.rolling_shutter is not None:
+            raise E.EffectError("--distortion with --rolling-shutter is not supported (Cycles times the rows of "
+                                "the pinhole render, not those of the distorted image)")
+        c.distortion_model()  # invertible over the image, render size within bounds
+    except E.EffectError as e:
+        raise GenerateError(str(e)) from None

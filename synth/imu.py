@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from synth.effects import PoseSpline
+
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: EuRoC MAV imu0 (ADIS16448), Kalibr convention
 EUROC_NOISE = {"gyroscope_noise_density": 1.6968e-04, "gyroscope_random_walk": 1.9393e-05,
@@ -72,13 +74,11 @@ class ImuData:
     config: ImuConfig
 
 
-class ImuTrajectory:
-    """The smooth IMU trajectory through the ground-truth poses: pose, velocity, acceleration, rate."""
+class ImuTrajectory(PoseSpline):
+    """The smooth IMU trajectory through the ground-truth poses: pose, velocity, acceleration, rate
+    (a quintic position spline and a cubic rotation spline: ``PoseSpline`` from 6 poses on)."""
 
     def __init__(self, t: np.ndarray, T_world_cam: np.ndarray, T_cam_imu: np.ndarray = DEFAULT_T_CAM_IMU):
-        from scipy.interpolate import make_interp_spline
-        from scipy.spatial.transform import Rotation, RotationSpline
-
         t = np.asarray(t, np.float64)
         T = np.asarray(T_world_cam, np.float64)
         if len(t) < 6:
@@ -89,15 +89,10 @@ class ImuTrajectory:
             raise ImuError("the ground truth has frames without a pose: no IMU can be simulated through them")
         Ti = T @ np.asarray(T_cam_imu, np.float64)
         self.t0, self.t1 = float(t[0]), float(t[-1])
-        self.pos = make_interp_spline(t, Ti[:, :3, 3], k=5)
-        self.rot = RotationSpline(t, Rotation.from_matrix(Ti[:, :3, :3]))
+        super().__init__(t, Ti)
 
     def pose(self, t) -> np.ndarray:
-        t = np.atleast_1d(np.asarray(t, np.float64))
-        out = np.tile(np.eye(4), (len(t), 1, 1))
-        out[:, :3, :3] = self.rot(t).as_matrix()
-        out[:, :3, 3] = self.pos(t)
-        return out
+        return self(t)
 
     def velocity(self, t) -> np.ndarray:
         return self.pos(np.atleast_1d(t), 1)

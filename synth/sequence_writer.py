@@ -58,9 +58,10 @@ class SequenceWriter:
         except json.JSONDecodeError:
             return {"format": "corrupt"}
 
-    def write_static(self, camera: PinholeCamera, layout: SceneLayout) -> None:
+    def write_static(self, camera: PinholeCamera, layout: SceneLayout, lens: dict | None = None) -> None:
+        """intrinsics.json and classes.json; ``lens``: a distortion model's keys (synth.effects)."""
         intr = {**camera.to_dict(), "model": "pinhole", "pixel_convention": "opencv (0,0) = centre of top-left pixel",
-                "depth_unit": "m", "depth": "planar z"}
+                "depth_unit": "m", "depth": "planar z", **(lens or {})}
         write_json_atomic(self.root / "intrinsics.json", intr)
         write_json_atomic(self.root / "classes.json", layout.classes_json())
 
@@ -124,3 +125,9 @@ class SequenceWriter:
         write_text_atomic(self.root / "rgb.txt", "# color images\n# timestamp filename\n" + "".join(l + "\n" for l in rgb_lines))
         write_text_atomic(self.root / "depth.txt", "# depth maps\n# timestamp filename\n" + "".join(l + "\n" for l in d_lines))
         write_text_atomic(self.root / "associations.txt", "".join(l + "\n" for l in assoc))
+
+    def write_exposure(self, timestamps, gain, wb, n_done: int) -> None:
+        """exposure.txt: the first ``n_done`` frames' exposure gain and white-balance gains."""
+        from synth.effects import format_exposure_lines
+
+        write_text_atomic(self.root / "exposure.txt", format_exposure_lines(timestamps, gain, wb, n_done))

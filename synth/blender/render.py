@@ -11,7 +11,7 @@ import numpy as np
 
 from slam_core.errors import BlendslamError
 from slam_core.io.exr import read_exr_channels
-from synth.materials import linear_to_srgb
+from synth.effects import srgb8
 
 class RenderError(BlendslamError):
     pass
@@ -108,6 +108,7 @@ class RenderedFrame:
     depth: np.ndarray      # [H, W] float32, planar z in metres, 0 = no surface
     normal_world: np.ndarray  # [H, W, 3] float32, world frame, 0 = no surface
     instance: np.ndarray   # [H, W] uint16
+    rgb_linear: np.ndarray | None = None  # [H, W, 3] float32 linear light (the Combined pass)
 
 
 def _quiet_render(scene):
@@ -136,7 +137,7 @@ def render_frame(scene: bpy.types.Scene, tmp_exr: Path) -> RenderedFrame:
     tmp_exr.unlink()
     prefix = "ViewLayer."
     rgb_lin = np.stack([ch[prefix + f"Combined.{c}"] for c in "RGB"], -1)
-    rgb = np.round(linear_to_srgb(rgb_lin) * 255.0).astype(np.uint8)
+    rgb = srgb8(rgb_lin)
     z = ch[prefix + "Depth.Z"]
     valid = np.isfinite(z) & (z < BACKGROUND_DEPTH) & (z > 0)
     depth = np.where(valid, z, 0.0).astype(np.float32)
@@ -144,4 +145,30 @@ def render_frame(scene: bpy.types.Scene, tmp_exr: Path) -> RenderedFrame:
     n = np.where(valid[..., None], n, 0.0).astype(np.float32)
     idx = ch[prefix + "Object Index.X"]
     inst = np.where(valid, np.round(idx), 0).astype(np.uint16)
-    return RenderedFrame(rgb, depth, n, inst)
+    return RenderedFrame(rgb, depth, n, inst, rgb_lin.astype(np.float32))
+
+
+def configure_shutter(scene: bpy.types.Scene, settings: dict) -> None:
+    """Cycles motion blur / rolling shutter (``synth.effects.Shutter.cycles()``)."""
+    r, c = scene.render, scene.cycles
+    r.use_motion_blur = settings["use_motion_blur"]
+    if settings["use_motion_blur"]:
+        r.motion_blur_shutter = settings["motion_blur_shutter"]
+        r.motion_blur_position = settings["motion_blur_position"]
+        c.rolling_shutter_duration = settings["rolling_shutter_duration"]
+    c.rolling_shutter_type = settings["rolling_shutter_type"]
+
+
+def render_geometry(scene: bpy.types.Scene, tmp_exr: Path, shutter: dict) -> RenderedFrame:
+    """The data passes (depth, normals, ids) alone: 1 sample (its ray goes through the pixel centre),
+    no denoising, with the sharp ``shutter``; the scene's own settings are restored afterwards."""
+    c, r = scene.cycles, scene.render
+    keep = (c.samples, c.use_denoising, c.use_adaptive_sampling, r.use_motion_blur, r.motion_blur_shutter,
+            r.motion_blur_position, c.rolling_shutter_type, c.rolling_shutter_duration)
+    c.samples, c.use_denoising, c.use_adaptive_sampling = 1, False, False
+    configure_shutter(scene, shutter)
+    try:
+        return render_frame(scene, tmp_exr)
+    finally:
+        (c.samples, c.use_denoising, c.use_adaptive_sampling, r.use_motion_blur, r.motion_blur_shutter,
+         r.motion_blur_position, c.rolling_shutter_type, c.rolling_shutter_duration) = keep

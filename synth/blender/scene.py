@@ -10,6 +10,7 @@ import numpy as np
 from slam_core.camera import PinholeCamera
 from slam_core.geometry.conventions import blender_camera_from_intrinsics, blender_matrix_world_from_T_world_cam
 from synth.blender.materials import make_material
+from synth.effects import MOTION_STEPS
 from synth.layout import SceneLayout
 
 
@@ -100,3 +101,25 @@ def set_camera_pose(cam_obj: bpy.types.Object, T_world_cam: np.ndarray) -> None:
     from mathutils import Matrix
 
     cam_obj.matrix_world = Matrix(blender_matrix_world_from_T_world_cam(T_world_cam).tolist())
+
+
+#: Blender frame of sequence frame 0 (a shutter around frame 0 reaches back by at most one frame)
+FRAME_OFFSET = 2
+
+
+def key_camera_motion(scene: bpy.types.Scene, cam_obj: bpy.types.Object, frame: int, offsets, poses) -> None:
+    """Camera keyframes around sequence frame ``frame``: ``poses[k]`` (T_world_cam) at Blender frame
+    ``frame + FRAME_OFFSET + offsets[k]`` (subframes), linear in between; the scene is put on that frame.
+    Cycles samples the camera at its motion steps, which is where ``offsets`` should lie."""
+    from mathutils import Matrix
+
+    cam_obj.animation_data_clear()
+    bpy.context.preferences.edit.keyframe_new_interpolation_type = "LINEAR"
+    cam_obj.rotation_mode = "QUATERNION"
+    cam_obj.cycles.motion_steps = MOTION_STEPS
+    base = frame + FRAME_OFFSET
+    for off, T in zip(offsets, poses):
+        cam_obj.matrix_world = Matrix(blender_matrix_world_from_T_world_cam(T).tolist())
+        cam_obj.keyframe_insert("location", frame=base + float(off))
+        cam_obj.keyframe_insert("rotation_quaternion", frame=base + float(off))
+    scene.frame_set(base)

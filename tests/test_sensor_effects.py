@@ -1,0 +1,147 @@
+"""Sensor effects of ``blendslam generate`` (synth/effects.py): noise, exposure / white balance, lens
+distortion, motion blur, rolling shutter. The math is tested without rendering; each effect also on a
+tiny rendered sequence (64x48, 2 spp) against the same sequence without it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from synth import effects as E
+from synth.config import GenerateConfig, GenerateError
+from synth.materials import srgb_to_linear
+
+BASE = dict(frames=3, seed=5, width=64, height=48, samples=2, denoise=False, surface_density=50.0)
+
+
+def _generate(tmp_path_factory, name, **kw):
+    pytest.importorskip("bpy")
+    from synth.api import generate
+
+    out = tmp_path_factory.mktemp(name) / "seq"
+    generate(GenerateConfig("indoor", **BASE, **kw), out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def plain_seq(tmp_path_factory):
+    return _generate(tmp_path_factory, "plain")
+
+
+def _frames(seq):
+    from slam_core.data import BlendslamSequence
+
+    return list(BlendslamSequence(seq))
+
+
+def _lin(rgb8):
+    return srgb_to_linear(rgb8.astype(np.float64) / 255.0)
+
+
+# ------------------------------------------------------------------------------------- configuration
+
+def test_effects_are_off_by_default_and_left_out_of_params():
+    p = GenerateConfig("indoor").resolved().to_dict()
+    assert not set(E_FIELDS) & set(p)
+    q = GenerateConfig("indoor", noise="4000:3", exposure="1", distortion="-0.2,0.05", motion_blur=0.5).resolved()
+    d = q.to_dict()
+    assert d["noise"] == [4000.0, 3.0] and d["exposure"] == [1.0, 0.05] and d["motion_blur"] == 0.5
+    assert d["distortion"] == [-0.2, 0.05, 0.0, 0.0, 0.0]
+    # what meta.json holds (lists from JSON) resolves to the same params: resume recognises it
+    assert GenerateConfig(**json.loads(json.dumps(d))).resolved().to_dict() == d
+
+
+E_FIELDS = ("noise", "exposure", "distortion", "motion_blur", "rolling_shutter")
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(noise="lots"), "--noise"), (dict(noise="0:3"), "full well"), (dict(noise="4000:-1"), "read noise"),
+    (dict(exposure="9"), "STOPS"), (dict(exposure="1:0.9"), "WB"), (dict(distortion="0.1"), "distortion"),
+    (dict(distortion="0.1,0.1,0.1"), "k1,k2"), (dict(distortion="0,0"), "all coefficients are 0"),
+    (dict(distortion="-2.5,0"), "not invertible"), (dict(distortion="-0.2,0.02", hfov_deg=100.0), "pinhole render"),
+    (dict(motion_blur=0.0), "--motion-blur"), (dict(motion_blur=1.5), "--motion-blur"),
+    (dict(rolling_shutter=-0.1), "--rolling-shutter"),
+    (dict(rolling_shutter=0.5, distortion="-0.1,0"), "not supported"),
+])
+def test_bad_effect_values_are_one_line_errors(kw, msg):
+    with pytest.raises(GenerateError, match=msg) as e:
+        GenerateConfig("indoor", width=64, height=48, **kw).resolved()
+    assert "\n" not in str(e.value)
+
+
+def test_cli_flags_reach_the_config():
+    import argparse
+
+    from synth.cli import add_generate_arguments, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_generate_arguments(p)
+    a = p.parse_args(["indoor", "--out", "x", "--noise", "2000:4", "--exposure", "0.5:0.1",
+                      "--distortion=-0.1,0.01,0.001,0.002", "--motion-blur", "0.3", "--rolling-shutter", "0.6"])
+    c = config_from_args(a)
+    assert (c.noise, c.exposure, c.distortion, c.motion_blur, c.rolling_shutter) == \
+        ("2000:4", "0.5:0.1", "-0.1,0.01,0.001,0.002", 0.3, 0.6)
+    with pytest.raises(GenerateError, match="not supported"):
+        c.resolved()  # distortion with a rolling shutter
+
+
+# ------------------------------------------------------------------------------------- 1. noise
+
+FW, READ = 4000.0, 3.0
+
+
+def test_noise_variance_per_level_matches_shot_plus_read_model():
+    rng = np.random.default_rng(0)
+    for level in (0.01, 0.05, 0.2, 0.5, 0.8):
+        img = np.full((400, 400, 3), level, np.float32)
+        out = E.add_sensor_noise(img, FW, READ, rng).astype(np.float64)
+        model = E.noise_variance(level, FW, READ)
+        assert abs(out.mean() - level) < 4 * np.sqrt(model / out.size)  # unbiased
+        assert abs(out.var() / model - 1) < 0.03, (level, out.var(), model)  # sd of the estimate: 0.3 %
+        # after sRGB + 8 bits, back in linear light: the model plus the quantisation step's variance
+        if level >= 0.05:
+            q = _lin(E.srgb8(out))
+            step = 1.0 / (255.0 * (1.055 / 2.4) * level ** (1 / 2.4 - 1))  # d linear / d code at the level
+            assert abs(q.var() / (model + step ** 2 / 12) - 1) < 0.05, (level, q.var(), model)
+    # read noise alone: dark frame variance = (read / full well)^2
+    dark = E.add_sensor_noise(np.zeros((400, 400)), FW, READ, rng)
+    assert abs(dark.var() / (READ / FW) ** 2 - 1) < 0.03
+
+
+def test_noise_is_seeded_by_sequence_seed_and_frame():
+    img = np.full((8, 8, 3), 0.3, np.float32)
+    a = E.add_sensor_noise(img, FW, READ, E.noise_rng(5, 2))
+    b = E.add_sensor_noise(img, FW, READ, E.noise_rng(5, 2))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, E.add_sensor_noise(img, FW, READ, E.noise_rng(5, 3)))
+    assert not np.array_equal(a, E.add_sensor_noise(img, FW, READ, E.noise_rng(6, 2)))
+
+
+@pytest.fixture(scope="module")
+def noise_seq(tmp_path_factory):
+    return _generate(tmp_path_factory, "noise", noise=f"{FW:g}:{READ:g}")
+
+
+def test_noise_changes_only_rgb(plain_seq, noise_seq):
+    diffs, levels = [], []
+    for a, b in zip(_frames(plain_seq), _frames(noise_seq)):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.normal, b.normal)
+        np.testing.assert_array_equal(a.instance, b.instance)
+        np.testing.assert_array_equal(a.class_id, b.class_id)
+        assert not np.array_equal(a.rgb, b.rgb)
+        diffs.append(_lin(b.rgb) - _lin(a.rgb))
+        levels.append(_lin(a.rgb))
+    for name in ("groundtruth.txt", "intrinsics.json", "classes.json", "scene_points.ply"):
+        assert (plain_seq / name).read_bytes() == (noise_seq / name).read_bytes(), name
+    meta = json.loads((noise_seq / "meta.json").read_text())
+    assert meta["params"]["noise"] == [FW, READ] and meta["sensor_effects"]["noise"]["full_well_e"] == FW
+    # the rendered difference has the model's variance (both renders share Cycles' seed: only the sensor
+    # noise differs), measured on mid-tone pixels where quantisation (2 steps' variance) is small
+    d, lv = np.concatenate([x.ravel() for x in diffs]), np.concatenate([x.ravel() for x in levels])
+    m = (lv > 0.05) & (lv < 0.6)
+    step = 1.0 / (255.0 * (1.055 / 2.4) * lv[m] ** (1 / 2.4 - 1))
+    ratio = d[m].var() / np.mean(E.noise_variance(lv[m], FW, READ) + 2 * step ** 2 / 12)
+    print(f"rendered noise variance / model: {ratio:.3f} over {m.sum()} values")
+    assert 0.85 < ratio < 1.15
+
