@@ -145,3 +145,56 @@ def test_noise_changes_only_rgb(plain_seq, noise_seq):
     print(f"rendered noise variance / model: {ratio:.3f} over {m.sum()} values")
     assert 0.85 < ratio < 1.15
 
+
+# ------------------------------------------------------------------------------------- 2. exposure
+
+def test_exposure_curve_is_smooth_bounded_and_seeded():
+    g, wb = E.exposure_curve(600, 15.0, 1.0, 0.05, seed=3)
+    lg = np.log2(g)
+    assert np.all(np.abs(lg) <= 1.0) and lg.max() - lg.min() > 0.3  # it moves, within +-1 stop
+    # smooth: at most ~1.5 stops/s, and the rate itself changes gradually (no kinks)
+    assert np.abs(np.diff(lg)).max() < 0.1 and np.abs(np.diff(lg, 2)).max() < 0.02
+    assert np.all(wb[:, 1] == 1.0) and np.all(np.abs(wb[:, [0, 2]] - 1) <= 0.05)
+    assert np.abs(np.diff(wb, axis=0)).max() < 0.002
+    g2, wb2 = E.exposure_curve(600, 15.0, 1.0, 0.05, seed=3)
+    np.testing.assert_array_equal(g, g2)
+    np.testing.assert_array_equal(wb, wb2)
+    assert not np.allclose(g, E.exposure_curve(600, 15.0, 1.0, 0.05, seed=4)[0])
+
+
+@pytest.fixture(scope="module")
+def exposure_seq(tmp_path_factory):
+    return _generate(tmp_path_factory, "exposure", exposure="1.5:0.1")
+
+
+def test_exposure_factors_reproduce_the_image_from_the_effect_free_render(plain_seq, exposure_seq):
+    rows = np.loadtxt(exposure_seq / "exposure.txt")
+    assert rows.shape == (BASE["frames"], 6)
+    np.testing.assert_array_equal(rows[:, 0], np.arange(BASE["frames"]))
+    from slam_core.data import BlendslamSequence
+
+    np.testing.assert_allclose(rows[:, 1], BlendslamSequence(exposure_seq).timestamps(), atol=1e-6)
+    meta = json.loads((exposure_seq / "meta.json").read_text())
+    assert meta["params"]["exposure"] == [1.5, 0.1] and meta["sensor_effects"]["exposure"]["file"] == "exposure.txt"
+    worst, fits = 0, []
+    for a, b, r in zip(_frames(plain_seq), _frames(exposure_seq), rows):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.instance, b.instance)
+        f = r[2] * r[3:6]  # gain x white balance per channel
+        # the effect-free linear value lies in its 8-bit code's interval; scaled by f it must give
+        # the exposed frame's code (up to that interval's width after scaling: "within quantisation")
+        q = a.rgb.astype(np.float64)
+        lo = E.srgb8(srgb_to_linear((q - 0.5).clip(0) / 255.0) * f).astype(int)
+        hi = E.srgb8(srgb_to_linear((q + 0.5).clip(max=255) / 255.0) * f).astype(int)
+        got = b.rgb.astype(int)
+        known = q < 255  # a saturated effect-free pixel's linear value is not known (lamps: > 1)
+        worst = max(worst, int(np.maximum(lo - got, got - hi)[known].max()))
+        # and the ratio in linear light on mid-tones is the written factor
+        la, lb = _lin(a.rgb), _lin(b.rgb)
+        for c in range(3):
+            m = (la[..., c] > 0.05) & (la[..., c] < 0.9) & (lb[..., c] > 0.05) & (lb[..., c] < 0.9)
+            fits.append(np.sum(la[..., c][m] * lb[..., c][m]) / np.sum(la[..., c][m] ** 2) / f[c])
+    print(f"exposure: codes outside the predicted interval by at most {worst}; ratio / factor "
+          f"{min(fits):.4f}..{max(fits):.4f}")
+    assert worst <= 0
+    assert np.all(np.abs(np.array(fits) - 1) < 0.01)
