@@ -150,7 +150,7 @@ class _ImportsRun(JobOperator):
         ell = {"AUTO": None, "ELLIPSOIDS": True, "SPLATS": True, "POINTS": False}[s.display]
         res = import_run(b, context.scene, parts=parts, align=s.align, ellipsoids=ell, size=s.size)
         if "map" in res["objects"]:
-            show_solid_colours(context.screen)
+            show_solid_colours(getattr(context, "screen", None))
             if s.display == "SPLATS":
                 for o in run_objects(b.info["run"], "map"):
                     use_splats(o, context.scene)
@@ -246,8 +246,8 @@ class LiveView:
             if ok:
                 try:
                     b = load_bundle(self.bundle)
-                    import_run(b, context.scene, parts=("map", "trajectory"), align=False, ellipsoids=False,
-                               set_camera=False)
+                    import_run(b, context.scene, parts=("map", "trajectory"), align=False, set_camera=False)
+                    show_solid_colours(getattr(context, "screen", None))  # as the final import: Solid colours
                     self.key, self.shown = b.info["run"], self.shown + 1
                     context.window_manager.blendslam_status += f" (live: {b.info.get('gaussians', 0)} Gaussians)"
                     return True
