@@ -153,7 +153,7 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
     assert bad.returncode == 2 and "not a finished run folder" in bad.stderr
     # LPIPS on request: a one-line error naming the missing backbone file, else a figure over the same renders
     no = run_cli("eval", "--run", run, "--data", indoor_seq, "--lpips", "alex", env={"TORCH_HOME": str(tmp_path / "th")})
-    assert no.returncode != 0 and len(no.stderr.strip().splitlines()) == 1
+    assert no.returncode == 2 and len(no.stderr.strip().splitlines()) == 1 and "internal error" not in no.stderr
     assert str(tmp_path / "th" / "hub" / "checkpoints" / "alexnet-owt-7be5be79.pth") in no.stderr
     import importlib.util
 

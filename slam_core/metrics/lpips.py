@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from slam_core.errors import BlendslamError
+
 # torchvision's checkpoint names (torch.hub cache: $TORCH_HOME/hub/checkpoints/), and the package's heads
 BACKBONE_FILES = {"alex": "alexnet-owt-7be5be79.pth", "vgg": "vgg16-397923af.pth"}
 CHANNELS = {"alex": (64, 192, 384, 256, 256), "vgg": (64, 128, 256, 512, 512)}
@@ -33,7 +35,7 @@ SHIFT = (-0.030, -0.088, -0.188)  # lpips.ScalingLayer
 SCALE = (0.458, 0.448, 0.450)
 
 
-class LpipsUnavailable(RuntimeError):
+class LpipsUnavailable(BlendslamError):
     """LPIPS cannot be computed here (a missing weight file or package); the message names what is missing."""
 
 
