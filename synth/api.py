@@ -297,7 +297,8 @@ def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, ext
         fr, R_rows = _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir)
         rgb, depth, normal_world, instance = fr.rgb, fr.depth, fr.normal_world, fr.instance
         if effects.any:
-            rgb, depth, normal_world, instance = effects.apply(i, fr.rgb_linear, depth, normal_world, instance)
+            rgb, depth, normal_world, instance = effects.apply(i, fr.rgb_linear, depth, normal_world, instance,
+                                                               R_rows[0])
         if len(R_rows) == 1:
             normal_cam = (normal_world.reshape(-1, 3) @ R_rows[0]).reshape(normal_world.shape)
         else:  # rolling shutter: each row in its own camera frame

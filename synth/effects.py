@@ -283,19 +283,27 @@ class Distortion:
         yi, xi = self._nearest_index()
         return img[yi, xi]
 
-    def depth(self, depth: np.ndarray, normal: np.ndarray, instance: np.ndarray) -> np.ndarray:
+    def depth(self, depth: np.ndarray, normal: np.ndarray, instance: np.ndarray, R_world_cam=None) -> np.ndarray:
         """Planar depth of the surface point on each output pixel's ray.
 
-        Where the four render pixels around the ray see one planar facet (same instance, valid depth,
-        normals within 0.8 deg) inverse depth is interpolated bilinearly, which is exact on a plane
-        (1/z is affine in pixel coordinates there); elsewhere (edges, depth discontinuities, sky) the
-        nearest render pixel's depth is taken, so no depth is ever mixed across an edge."""
+        Where the four render pixels around the ray see one plane (same instance, valid depth, normals
+        within 0.8 deg, and the same plane offset n . X within 1e-4 of the depth, so two parallel faces
+        of one object do not count) inverse depth is interpolated bilinearly, which is exact on a plane
+        (1/z is affine in pixel coordinates there); elsewhere (edges, depth steps, sky) the nearest render
+        pixel's depth is taken, so no depth is ever mixed across an edge. ``normal`` is in the world
+        frame, rotated into the camera by ``R_world_cam`` (identity: already camera frame)."""
         x0, y0, a, b = self._corners()
-        zs = [depth[y0, x0], depth[y0, x0 + 1], depth[y0 + 1, x0], depth[y0 + 1, x0 + 1]]
-        ids = [instance[y0, x0], instance[y0, x0 + 1], instance[y0 + 1, x0], instance[y0 + 1, x0 + 1]]
-        ns = [normal[y0, x0], normal[y0, x0 + 1], normal[y0 + 1, x0], normal[y0 + 1, x0 + 1]]
-        same = np.all([(z > 0) for z in zs], 0) & np.all([i == ids[0] for i in ids[1:]], 0)
+        R = np.eye(3) if R_world_cam is None else np.asarray(R_world_cam, np.float64)
+        corners = [(y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)]
+        zs = [depth[r, c].astype(np.float64) for r, c in corners]
+        ns = [normal[r, c].astype(np.float64) @ R for r, c in corners]
+        # n . X with X = z (u - cx, v - cy, f) / f of the render pixel: the plane's offset
+        offs = [z * (n[..., 0] * (c - self.render_cx) / self.fx + n[..., 1] * (r - self.render_cy) / self.fx
+                     + n[..., 2]) for z, n, (r, c) in zip(zs, ns, corners)]
+        ids = [instance[r, c] for r, c in corners]
+        same = np.all([z > 0 for z in zs], 0) & np.all([i == ids[0] for i in ids[1:]], 0)
         same &= np.all([(n * ns[0]).sum(-1) > 0.9999 for n in ns[1:]], 0)
+        same &= np.all([np.abs(o - offs[0]) < 1e-4 * zs[0] for o in offs[1:]], 0)
         w = [(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b]
         inv = sum(wk / np.where(zk > 0, zk, 1.0) for wk, zk in zip(w, zs))
         return np.where(same, 1.0 / inv, self.nearest(depth)).astype(np.float32)
@@ -316,11 +324,11 @@ class FrameEffects:
     def any(self) -> bool:
         return self.noise is not None or self.distortion is not None or self.gain is not None
 
-    def apply(self, i: int, rgb_lin, depth, normal_world, instance):
+    def apply(self, i: int, rgb_lin, depth, normal_world, instance, R_world_cam=None):
         """-> (rgb uint8, depth, normal_world, instance) of frame ``i`` in the output geometry."""
         d = self.distortion
         if d is not None:
-            depth = d.depth(depth, normal_world, instance)
+            depth = d.depth(depth, normal_world, instance, R_world_cam)
             rgb_lin, normal_world, instance = d.bilinear(rgb_lin), d.nearest(normal_world), d.nearest(instance)
         if self.gain is not None:
             rgb_lin = rgb_lin * (self.gain[i] * self.wb[i]).astype(np.float32)

@@ -198,3 +198,119 @@ def test_exposure_factors_reproduce_the_image_from_the_effect_free_render(plain_
           f"{min(fits):.4f}..{max(fits):.4f}")
     assert worst <= 0
     assert np.all(np.abs(np.array(fits) - 1) < 0.01)
+
+
+# ------------------------------------------------------------------------------------- 3. distortion
+
+DIST = [-0.25, 0.06, 0.001, -0.002, 0.01]
+
+
+def _dist_model():
+    return GenerateConfig("indoor", **BASE, distortion=DIST).resolved().distortion_model()
+
+
+def test_distortion_matches_opencv_and_round_trips():
+    import cv2
+
+    d = _dist_model()
+    K = np.array([[d.fx, 0, d.cx], [0, d.fx, d.cy], [0, 0, 1.0]])
+    u, v = np.meshgrid(np.linspace(-0.5, d.width - 0.5, 41), np.linspace(-0.5, d.height - 0.5, 31))
+    uv = np.stack([u.ravel(), v.ravel()], -1)
+    # our inverse, then OpenCV's forward model (projectPoints) lands back on the pixel
+    xy, res = E.undistort((uv - [d.cx, d.cy]) / d.fx, d.coeffs)
+    P = np.concatenate([xy, np.ones((len(xy), 1))], 1)
+    back, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K, np.array(d.coeffs))
+    err_ours = np.abs(back.reshape(-1, 2) - uv).max()
+    # OpenCV's inverse (undistortPointsIter, tight criteria) of our forward model
+    pin = np.stack([u.ravel(), v.ravel()], -1)
+    xy_pin = (pin - [d.cx, d.cy]) / d.fx * 0.9  # undistorted points well inside the view
+    uv_d = E.distort(xy_pin, d.coeffs) * d.fx + [d.cx, d.cy]
+    und = cv2.undistortPointsIter(uv_d.reshape(-1, 1, 2), K, np.array(d.coeffs), None, K,
+                                  (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)).reshape(-1, 2)
+    err_cv = np.abs(und - (xy_pin * d.fx + [d.cx, d.cy])).max()
+    print(f"distortion round trip: ours -> cv2.projectPoints {err_ours:.2e} px, ours -> cv2.undistortPointsIter "
+          f"{err_cv:.2e} px; render {d.render_width}x{d.render_height} for {d.width}x{d.height}")
+    assert err_ours < 0.05 and err_cv < 0.05 and res.max() * d.fx < 1e-6
+    # every output pixel's ray hits the render, with a bilinear neighbour to spare
+    assert d.map_x.min() >= 1 and d.map_x.max() <= d.render_width - 2
+    assert d.map_y.min() >= 1 and d.map_y.max() <= d.render_height - 2
+
+
+def test_distortion_resampling_keeps_labels_and_depth_unmixed():
+    d = _dist_model()
+    H, W = d.render_height, d.render_width
+    inst = np.zeros((H, W), np.uint16)
+    inst[:, W // 2:] = 7
+    depth = np.where(inst == 7, 2.0, 5.0).astype(np.float32)
+    normal = np.zeros((H, W, 3), np.float32)
+    normal[..., 2] = 1
+    out = d.depth(depth, normal, inst)
+    assert set(np.unique(out)) <= {2.0, 5.0}  # never a depth between the two surfaces
+    lab = d.nearest(inst)
+    np.testing.assert_array_equal(out == 2.0, lab == 7)  # depth and label from the same surface
+    # a slanted plane n . X = 2 (camera frame): 1/z = n . ((u - cx) / f, (v - cy) / f, 1) / 2 is affine in
+    # render pixels, so the interpolated depth is the plane's own along each output ray
+    n = np.array([0.4, -0.2, 1.0]) / np.linalg.norm([0.4, -0.2, 1.0])
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+
+    def inv_z(x, y):
+        return (n[0] * (x - d.render_cx) / d.fx + n[1] * (y - d.render_cy) / d.fx + n[2]) / 2.0
+
+    plane = (1.0 / inv_z(uu, vv)).astype(np.float32)
+    got = d.depth(plane, np.broadcast_to(n, (H, W, 3)).astype(np.float32), np.ones((H, W), np.uint16))
+    want = 1.0 / inv_z(d.map_x, d.map_y)
+    err_nearest = np.abs(d.nearest(plane) / want - 1).max()
+    print(f"slanted plane: depth along the ray within {np.abs(got / want - 1).max():.1e} (nearest: {err_nearest:.1e})")
+    assert np.abs(got / want - 1).max() < 1e-5 < err_nearest
+
+
+@pytest.fixture(scope="module")
+def distortion_seq(tmp_path_factory):
+    return _generate(tmp_path_factory, "distortion", distortion=",".join(map(str, DIST)))
+
+
+def test_distorted_frame_depth_is_the_pinhole_depth_along_the_same_ray(plain_seq, distortion_seq):
+    from slam_core.data import BlendslamSequence
+
+    intr = json.loads((distortion_seq / "intrinsics.json").read_text())
+    assert intr["model"] == "radial-tangential" and intr["distortion_coeffs"] == DIST
+    assert intr["fx"] == json.loads((plain_seq / "intrinsics.json").read_text())["fx"]
+    seq = BlendslamSequence(distortion_seq)  # the reader takes the extra keys
+    d = _dist_model()
+    H, W = d.height, d.width
+    v, u = np.mgrid[0:H, 0:W]
+    pu, pv = E.pinhole_pixels_of(d, u, v)  # where each distorted pixel's ray is in the pinhole image
+    rel, lab_ok, n = [], [], 0
+    for a, b in zip(_frames(plain_seq), list(seq)):
+        assert not np.array_equal(a.rgb, b.rgb)
+        inside = (pu >= 0) & (pu <= W - 1.001) & (pv >= 0) & (pv <= H - 1.001)
+        x0, y0 = np.floor(pu).astype(int).clip(0, W - 2), np.floor(pv).astype(int).clip(0, H - 2)
+        fa, fb = pu - x0, pv - y0
+        c = [(y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)]
+        # rays inside one planar facet, a pixel away from its edges: the render's pixel filter (1.5 px)
+        # blends the normal pass across an edge, and the resampling then (rightly) takes nearest depth
+        blk = [((y0 + dy).clip(0, H - 1), (x0 + dx).clip(0, W - 1)) for dy in (-1, 0, 1, 2) for dx in (-1, 0, 1, 2)]
+        same = inside & (x0 >= 1) & (y0 >= 1) & (x0 <= W - 3) & (y0 <= H - 3)
+        same &= np.all([a.instance[r, k] == a.instance[y0, x0] for r, k in blk], 0)
+        same &= np.all([(a.normal[r, k] * a.normal[y0, x0]).sum(-1) > 0.9999 for r, k in blk], 0)
+        same &= np.all([a.depth[r, k] > 0 for r, k in c], 0)
+        # one plane: the four inverse depths are affine (a parallel face of the same object is not)
+        iz = [1.0 / np.where(a.depth[r, k] > 0, a.depth[r, k], 1) for r, k in c]
+        same &= np.abs(iz[0] + iz[3] - iz[1] - iz[2]) < 1e-4 * iz[0]
+        same &= np.abs(iz[0] - iz[1]) < 0.05 * iz[0]
+        same &= np.abs(iz[0] - iz[2]) < 0.05 * iz[0]
+        w = [(1 - fa) * (1 - fb), fa * (1 - fb), (1 - fa) * fb, fa * fb]
+        z = 1.0 / sum(wk / np.where(a.depth[r, k] > 0, a.depth[r, k], 1) for wk, (r, k) in zip(w, c))
+        rel.append(np.abs(b.depth[same] / z[same] - 1))
+        lab_ok.append(b.instance[same] == a.instance[y0, x0][same])
+        n += same.sum()
+        # pixels whose ray leaves the pinhole view are rendered too (the larger canvas)
+        assert np.all(b.depth[~inside] > 0)
+    rel, lab_ok = np.concatenate(rel), np.concatenate(lab_ok)
+    print(f"distorted vs pinhole depth along the ray: max rel {rel.max():.2e}, median {np.median(rel):.2e} "
+          f"over {n} pixels; labels agree {lab_ok.mean():.4f}")
+    assert n > 0.3 * H * W * BASE["frames"]
+    # exact on one plane (float32 rounding); up to ~1e-4 where a neighbourhood spans two facets of a
+    # faceted curved object that pass the 0.8 deg / 1e-4 plane test
+    assert rel.max() < 5e-4 and np.median(rel) < 1e-6 and lab_ok.all()
+
