@@ -314,3 +314,98 @@ def test_distorted_frame_depth_is_the_pinhole_depth_along_the_same_ray(plain_seq
     # faceted curved object that pass the 0.8 deg / 1e-4 plane test
     assert rel.max() < 5e-4 and np.median(rel) < 1e-6 and lab_ok.all()
 
+
+# ------------------------------------------------------------------------------------- 4./5. shutter
+
+EDGE_Z, EDGE_V, EDGE_FPS = 3.0, 12.5, 10.0  # plane 3 m ahead, camera 12.5 m/s sideways, 10 Hz
+
+
+def _edge_scene_render(tmp_path, samples, **shutter):
+    """A bright and a dark flat wall meeting at world x = 0, 3 m ahead; the camera looks along +y and
+    moves along +x (its own +x) at EDGE_V through 5 frames; frame 2 (t = 0.2 s, camera at x = 2.5 m...)
+    is rendered through api._render_one. Returns (frame, row rotations, cfg, traj, camera)."""
+    pytest.importorskip("bpy")
+    from slam_core.camera import PinholeCamera
+    from slam_core.geometry import look_at_rotation, make_pose
+    from synth.api import _render_one
+    from synth.blender.render import RenderSettings, configure, configure_shutter
+    from synth.blender.scene import add_camera, build_scene, reset_scene
+    from synth.layout import Builder, SceneLayout, SceneObject
+    from synth.materials import MaterialSpec
+    from synth.primitives import quad
+    from synth.trajectory import Trajectory
+
+    cfg = GenerateConfig("indoor", frames=5, width=96, height=48, fps=EDGE_FPS, **shutter).resolved()
+    t = np.arange(5) / EDGE_FPS
+    R = look_at_rotation([0, 0, 0], [0, 1, 0])
+    traj = Trajectory(t, np.stack([make_pose(R, [EDGE_V * (ti - 0.2), 0, 0]) for ti in t]))
+    objs = []
+    for k, (x0, x1, alb) in enumerate(((-40, 0, 0.8), (0, 40, 0.05))):
+        b = Builder()
+        b.add(quad([(x0, EDGE_Z, -20), (x0, EDGE_Z, 20), (x1, EDGE_Z, 20), (x1, EDGE_Z, -20)]),
+              MaterialSpec("paint", (alb,) * 3, (alb,) * 3))
+        objs.append(SceneObject(k + 1, f"wall{k}", "wall", b.mesh(), b.materials))
+    scene = reset_scene()
+    build_scene(SceneLayout("indoor", objs, [], world_color=(1.0, 1.0, 1.0), world_strength=1.0))
+    fx = 96 / (2 * np.tan(np.radians(cfg.hfov_deg) / 2))
+    cam = PinholeCamera(96, 48, fx, fx, 47.5, 23.5)
+    co = add_camera(scene, cam, 100)
+    configure(scene, RenderSettings(samples=samples, denoise=False, seed=1))
+    configure_shutter(scene, cfg.shutter().cycles())
+    from synth.effects import PoseSpline
+
+    fr, R_rows = _render_one(cfg, 2, traj, PoseSpline(traj.timestamps, traj.T_world_cam), scene, co, tmp_path)
+    return fr, R_rows, cfg, traj, cam
+
+
+def _edge_profiles(rgb_lin):
+    """Per row: centroid and variance (px^2) of the bright -> dark step's derivative."""
+    p = rgb_lin.mean(-1).astype(np.float64)
+    g = -np.diff(p, axis=1)
+    g /= g.sum(1, keepdims=True)
+    u = np.arange(p.shape[1] - 1) + 0.5
+    c = (g * u).sum(1)
+    var = (g * (u - c[:, None]) ** 2).sum(1)
+    return c, var
+
+
+def test_motion_blur_width_is_velocity_x_shutter_x_focal_over_depth(tmp_path):
+    sharp, _, _, _, cam = _edge_scene_render(tmp_path, 32)
+    blur, R_rows, cfg, _, _ = _edge_scene_render(tmp_path, 32, motion_blur=0.5)
+    c0, var0 = _edge_profiles(sharp.rgb_linear)
+    c, var = _edge_profiles(blur.rgb_linear)
+    # a step swept at constant speed is a box of width w convolved with the sharp edge's profile:
+    # variance w^2 / 12 + the sharp edge's (pixel filter)
+    w = np.sqrt(12 * (var.mean() - var0.mean()))
+    want = EDGE_V * 0.5 / EDGE_FPS * cam.fx / EDGE_Z
+    print(f"motion blur: width {w:.2f} px, expected {want:.2f} px; edge centre {c.mean():.3f} "
+          f"(sharp {c0.mean():.3f}, cx {cam.cx})")
+    # 3 %: the time samples (32 per pixel, 48 rows) leave ~1 % noise on the variance
+    assert abs(w / want - 1) < 0.03
+    # the pose in groundtruth.txt is mid-exposure: the blurred edge is centred where the sharp one is
+    assert abs(c.mean() - c0.mean()) < 0.15 and abs(c0.mean() - cam.cx) < 0.1
+    # depth and labels are the unblurred mid-exposure instant: the label edge sits at cx exactly
+    np.testing.assert_allclose(blur.depth, EDGE_Z, rtol=1e-5)
+    assert np.all(blur.instance[:, :48] == 1) and np.all(blur.instance[:, 48:] == 2)
+    assert len(R_rows) == 1
+
+
+@pytest.fixture(scope="module")
+def blur_seq(tmp_path_factory):
+    return _generate(tmp_path_factory, "blur", motion_blur=0.5)
+
+
+def test_generated_motion_blur_keeps_mid_exposure_geometry(plain_seq, blur_seq):
+    meta = json.loads((blur_seq / "meta.json").read_text())
+    sh = meta["sensor_effects"]["shutter"]
+    assert meta["params"]["motion_blur"] == 0.5 and sh["exposure_fraction"] == 0.5 and sh["readout_fraction"] == 0
+    assert "mid-exposure" in sh["pose_instant"]
+    assert (plain_seq / "groundtruth.txt").read_bytes() == (blur_seq / "groundtruth.txt").read_bytes()
+    for a, b in zip(_frames(plain_seq), _frames(blur_seq)):
+        # the colour differs (a walk moves ~1 cm in half a frame: under a pixel at 64x48; the blur's
+        # width is measured on the edge scene above)
+        assert np.abs(a.rgb.astype(int) - b.rgb.astype(int)).mean() > 0.1
+        # depth and labels: the unblurred render at the mid-exposure pose, i.e. the pinhole frame's
+        np.testing.assert_allclose(b.depth, a.depth, rtol=1e-5)
+        assert (a.instance == b.instance).mean() > 0.999
+
