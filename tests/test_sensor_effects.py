@@ -390,6 +390,27 @@ def test_motion_blur_width_is_velocity_x_shutter_x_focal_over_depth(tmp_path):
     assert len(R_rows) == 1
 
 
+def test_rolling_shutter_row_offset_is_velocity_x_readout(tmp_path):
+    fr, R_rows, cfg, traj, cam = _edge_scene_render(tmp_path, 32, rolling_shutter=0.5)
+    c, _ = _edge_profiles(fr.rgb_linear)
+    H = cam.height
+    slope = np.polyfit(np.arange(H), c, 1)[0]
+    # row v is exposed at t_i + R / fps * ((v + 0.5) / H - 0.5): the edge moves left by fx V dt / Z
+    want = -cam.fx * EDGE_V * (0.5 / EDGE_FPS) / EDGE_Z / H
+    print(f"rolling shutter: top-to-bottom edge offset {slope * (H - 1):.3f} px, expected {want * (H - 1):.3f} px; "
+          f"middle rows' edge at {c[H // 2 - 1:H // 2 + 1].mean():.3f} (cx {cam.cx})")
+    assert abs(slope / want - 1) < 0.02
+    # the per-row poses (synth.effects.row_poses) predict each row's edge
+    rows = E.row_poses(traj.timestamps, traj.T_world_cam, 2, cfg.shutter(), cfg.fps)
+    pred = cam.cx + cam.fx * (0.0 - rows[:, 0, 3]) / EDGE_Z
+    print(f"per-row poses predict the edge within {np.abs(pred - c).max():.3f} px")
+    assert np.abs(pred - c).max() < 0.15  # per-row edge noise at 32 spp: ~0.03 px sd, no trend
+    assert len(R_rows) == H
+    # labels follow the rows too: instance 1 left of each row's edge
+    edge_lab = (fr.instance == 1).sum(1)  # columns of wall 1 per row
+    assert np.abs(edge_lab - (pred + 0.5)).max() <= 1.0
+
+
 @pytest.fixture(scope="module")
 def blur_seq(tmp_path_factory):
     return _generate(tmp_path_factory, "blur", motion_blur=0.5)
@@ -409,3 +430,23 @@ def test_generated_motion_blur_keeps_mid_exposure_geometry(plain_seq, blur_seq):
         np.testing.assert_allclose(b.depth, a.depth, rtol=1e-5)
         assert (a.instance == b.instance).mean() > 0.999
 
+
+def test_generated_rolling_shutter_rows_have_their_own_poses(tmp_path_factory):
+    seq = _generate(tmp_path_factory, "rolling", rolling_shutter=0.8)
+    meta = json.loads((seq / "meta.json").read_text())
+    assert meta["sensor_effects"]["shutter"]["readout_fraction"] == 0.8
+    f = _frames(seq)[1]
+    rows = E.sequence_row_poses(seq, 1)
+    assert rows.shape == (BASE["height"], 4, 4)
+    # the middle of the image is the frame's pose; the top and bottom rows are +-0.4 frame away
+    mid = 0.5 * (rows[BASE["height"] // 2 - 1] + rows[BASE["height"] // 2])
+    np.testing.assert_allclose(mid[:3, 3], f.T_world_cam[:3, 3], atol=2e-3)
+    from synth.api import plan
+
+    _, _, traj = plan(GenerateConfig("indoor", **BASE))
+    spline = E.PoseSpline(traj.timestamps, traj.T_world_cam)
+    t_top = f.timestamp + 0.8 / meta["params"]["fps"] * (0.5 / BASE["height"] - 0.5)
+    np.testing.assert_allclose(rows[0], spline(t_top)[0], atol=1e-6)
+    # normals are in each row's own camera frame: still unit length
+    n = np.linalg.norm(f.normal, axis=-1)
+    assert np.abs(n[f.depth > 0] - 1).max() < 0.01 or np.median(n[f.depth > 0]) > 0.99
