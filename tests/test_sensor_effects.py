@@ -275,7 +275,7 @@ def test_distorted_frame_depth_is_the_pinhole_depth_along_the_same_ray(plain_seq
     intr = json.loads((distortion_seq / "intrinsics.json").read_text())
     assert intr["model"] == "radial-tangential" and intr["distortion_coeffs"] == DIST
     assert intr["fx"] == json.loads((plain_seq / "intrinsics.json").read_text())["fx"]
-    seq = BlendslamSequence(distortion_seq)  # the reader takes the extra keys
+    seq = BlendslamSequence(distortion_seq, undistort=False)  # the frames as written (distorted)
     d = _dist_model()
     H, W = d.height, d.width
     v, u = np.mgrid[0:H, 0:W]
@@ -450,3 +450,34 @@ def test_generated_rolling_shutter_rows_have_their_own_poses(tmp_path_factory):
     # normals are in each row's own camera frame: still unit length
     n = np.linalg.norm(f.normal, axis=-1)
     assert np.abs(n[f.depth > 0] - 1).max() < 0.01 or np.median(n[f.depth > 0]) > 0.99
+
+
+def test_reader_undistorts_a_distorted_sequence_to_the_pinhole_geometry(plain_seq, distortion_seq):
+    """BlendslamSequence reads intrinsics.json's radial-tangential coefficients and (by default) remaps every
+    image to the pinhole K: colour bilinear, depth / normals / labels nearest. The result agrees with the same
+    scene rendered by a pinhole camera (away from the border the remap leaves empty)."""
+    from slam_core.data import BlendslamSequence
+
+    seq = BlendslamSequence(distortion_seq)
+    assert seq.distortion == {"model": "radial-tangential", "coeffs": DIST, "undistorted": True}
+    raw = BlendslamSequence(distortion_seq, undistort=False)
+    labels, rel, psnrs = [], [], []
+    for a, b, r in zip(_frames(plain_seq), list(seq), list(raw)):
+        ok = (b.depth > 0) & (a.depth > 0)
+        assert ok.mean() > 0.8  # the border the distorted image does not cover is invalid (0), not guessed
+        ok_r = (r.depth > 0) & (a.depth > 0)
+        labels.append(((a.instance[ok] == b.instance[ok]).mean(), (a.instance[ok_r] == r.instance[ok_r]).mean()))
+        rel.append(np.median(np.abs(b.depth[ok] - a.depth[ok]) / a.depth[ok]))
+        # colour through a blur: the few-sample renders' noise would dominate a pixel comparison
+        from scipy.ndimage import gaussian_filter
+
+        f = lambda x: gaussian_filter(x.astype(float), (2, 2, 0))  # noqa: E731
+        m = ok[..., None] & np.ones(3, bool)
+        mse = np.mean((f(a.rgb)[m] - f(b.rgb)[m]) ** 2)
+        mse_raw = np.mean((f(a.rgb)[m] - f(r.rgb)[m]) ** 2)
+        psnrs.append((10 * np.log10(255**2 / mse), 10 * np.log10(255**2 / mse_raw)))
+    lab, lab_raw = np.mean([x[0] for x in labels]), np.mean([x[1] for x in labels])
+    print(f"undistorted vs pinhole: labels agree {lab:.3f} (raw distorted frames: {lab_raw:.3f}), median depth error "
+          f"{np.median(rel):.2e}, blurred PSNR {np.mean([p[0] for p in psnrs]):.1f} dB (raw: {np.mean([p[1] for p in psnrs]):.1f})")
+    assert lab > 0.97 and np.median(rel) < 1e-2
+    assert lab > lab_raw + 0.02 and all(p[0] > p[1] + 1 for p in psnrs)  # closer to the pinhole frame than raw

@@ -103,7 +103,9 @@ class BlendslamSequence(Sequence):
     violation is a one-line DatasetError naming the file.
     """
 
-    def __init__(self, root, require_complete: bool = True):
+    distortion = None  # {"model", "coeffs", "undistorted"} for a sequence generated with --distortion
+
+    def __init__(self, root, require_complete: bool = True, undistort: bool = True):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: sequence folder not found")
@@ -135,11 +137,27 @@ class BlendslamSequence(Sequence):
         if done == 0:
             raise DatasetError(f"{meta_p}: the sequence has no finished frames")
         self.name = self.root.name
+        intr_p = self.root / "intrinsics.json"
+        intr = _load_json(intr_p)
         try:
-            self.camera = PinholeCamera.from_dict(_load_json(self.root / "intrinsics.json"),
-                                                  source=str(self.root / "intrinsics.json"))
+            self.camera = PinholeCamera.from_dict(intr, source=str(intr_p))
         except FormatError as e:
             raise DatasetError(str(e)) from None
+        self._undistort = None
+        if intr.get("model", "pinhole") not in ("pinhole", "radial-tangential"):
+            raise DatasetError(f"{intr_p}: camera model {intr.get('model')!r} is not pinhole or radial-tangential")
+        if intr.get("model") == "radial-tangential":  # generate --distortion: frames in the distorted geometry
+            coeffs = intr.get("distortion_coeffs")
+            if not (isinstance(coeffs, list) and 4 <= len(coeffs) <= 5 and all(
+                    isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(c) for c in coeffs)):
+                raise DatasetError(f"{intr_p}: distortion_coeffs must be 4 or 5 finite numbers (k1 k2 p1 p2 [k3]), "
+                                   f"got {coeffs!r}")
+            self.distortion = {"model": "radial-tangential", "coeffs": [float(c) for c in coeffs],
+                               "undistorted": bool(undistort)}
+            if undistort:  # every image remapped to the pinhole K, so the systems (pinhole) see true geometry
+                from slam_core.data.readers import _Undistorter
+
+                self._undistort = _Undistorter(self.camera, coeffs)
         cls_p = self.root / "classes.json"
         classes = _load_json(cls_p)
         self.class_names = _id_table(classes, "classes", cls_p)
@@ -195,6 +213,9 @@ class BlendslamSequence(Sequence):
         normal = self._read("normal", i, read_normal_exr)
         inst = self._read("instance", i, read_label_image)
         cls = self._read("class", i, read_label_image)
+        if self._undistort is not None:  # colour bilinear; depth, normals, labels nearest (never mixed)
+            u = self._undistort
+            rgb, depth, normal, inst, cls = u.color(rgb), u.depth(depth), u.depth(normal), u.depth(inst), u.depth(cls)
         shape = (self.camera.height, self.camera.width)
         for name, arr, nd in (("rgb", rgb, 3), ("depth", depth, 2), ("normal", normal, 3), ("instance", inst, 2),
                               ("class", cls, 2)):
