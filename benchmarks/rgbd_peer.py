@@ -3,8 +3,10 @@
     python benchmarks/rgbd_peer.py [--data ../shared/data/7scenes-redkitchen-150-199] [--voxel 0.01]
 
 Both systems get the same 50 real 7-Scenes frames (depth in mm, K = 585 / 320 / 240); ATE is the
-SE(3)-aligned RMSE against the reference poses. Last line: JSON with each system's ATE and
-seconds per frame.
+SE(3)-aligned RMSE against the reference poses. MonoEM-GS runs twice: with the scale held (the
+default with a metric prior, ``scale auto``) and with a Sim(3) scale estimated per frame (before);
+the Sim(3) fit's scale and scale drift show what that estimate does. Last line: JSON with each
+system's ATE and seconds per frame.
 """
 
 from __future__ import annotations
@@ -69,22 +71,34 @@ def main():
     from slam_core.monoem.config import MonoEMConfig
     from slam_core.monoem.run import run_monoem
 
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = MonoEMConfig(prior="sensor", features="none", input_stride=1)
-        t0 = time.perf_counter()
-        res = run_monoem(a.data, Path(tmp) / "run", cfg, progress=False, evaluate=False)
-        spf_ours = (time.perf_counter() - t0) / len(seq)
-        from slam_core.io.tum import read_tum
+    from slam_core.io.tum import read_tum
 
-        t_est, T_est = read_tum(Path(tmp) / "run" / "trajectory.txt")
-    m_ours = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align="se3", max_dt=0.01)
+    ours = {}
+    for scale in ("hold", "estimate"):  # the default with a sensor (auto = hold), and per-frame Sim(3) scale as before
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = MonoEMConfig(prior="sensor", features="none", input_stride=1, scale=scale)
+            t0 = time.perf_counter()
+            res = run_monoem(a.data, Path(tmp) / "run", cfg, progress=False, evaluate=False)
+            spf = (time.perf_counter() - t0) / len(seq)
+            t_est, T_est = read_tum(Path(tmp) / "run" / "trajectory.txt")
+        m = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align="se3", max_dt=0.01)
+        m_sim3 = evaluate_trajectory(t_gt, T_gt, t_est, T_est, align="sim3", max_dt=0.01)
+        ours[scale] = {"ate_m": m.ate_rmse_m, "s_per_frame": spf, "lost": res["lost"],
+                       "scale": m_sim3.scale, "scale_drift": m_sim3.summary().get("scale_drift")}
     print(f"rgbd_peer: {len(seq)} frames of {Path(a.data).name}, {seq.camera.width}x{seq.camera.height}")
-    print(f"{'system':<32}{'ATE (m)':>10}{'s/frame':>10}")
-    print(f"{'Open3D frame-to-model (1 cm)':<32}{m_o3d.ate_rmse_m:>10.4f}{spf_o3d:>10.3f}")
-    print(f"{'MonoEM-GS, sensor prior':<32}{m_ours.ate_rmse_m:>10.4f}{spf_ours:>10.3f}")
+    print(f"{'system':<44}{'ATE (m)':>10}{'s/frame':>10}{'Sim(3) s':>10}{'drift':>8}")
+    print(f"{'Open3D frame-to-model (1 cm)':<44}{m_o3d.ate_rmse_m:>10.4f}{spf_o3d:>10.3f}")
+    for scale, label in (("hold", "MonoEM-GS, sensor prior (scale held)"),
+                         ("estimate", "MonoEM-GS, sensor prior, scale per frame")):
+        o = ours[scale]
+        drift = "n/a" if o["scale_drift"] is None else f"{100 * o['scale_drift']:.2f}%"
+        print(f"{label:<44}{o['ate_m']:>10.4f}{o['s_per_frame']:>10.3f}{o['scale']:>10.4f}{drift:>8}")
+    h, e = ours["hold"], ours["estimate"]
     print(json.dumps({"open3d_ate_m": round(m_o3d.ate_rmse_m, 5), "open3d_s_per_frame": round(spf_o3d, 3),
-                      "monoem_ate_m": round(m_ours.ate_rmse_m, 5), "monoem_s_per_frame": round(spf_ours, 3),
-                      "monoem_lost": res["lost"], "frames": len(seq),
+                      "monoem_ate_m": round(h["ate_m"], 5), "monoem_s_per_frame": round(h["s_per_frame"], 3),
+                      "monoem_lost": h["lost"], "monoem_scale_drift": h["scale_drift"],
+                      "monoem_estimated_scale_ate_m": round(e["ate_m"], 5),
+                      "monoem_estimated_scale_drift": e["scale_drift"], "frames": len(seq),
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}))
 
 

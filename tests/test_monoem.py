@@ -1,7 +1,6 @@
 """MonoEM-GS: the EM step on known geometry, initialisation, a short end-to-end run, tracking loss."""
 
 import json
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -135,3 +134,49 @@ def test_cli_run_at_64x48_with_baselines(tmp_path):
     assert (tmp_path / "run" / "baselines" / "naive" / "map.ply").is_file()
     bad = run_cli("run", "monoem", "--data", seq, "--out", tmp_path / "r2", "--set", "nonsense=1")
     assert bad.returncode == 2 and "unknown MonoEMConfig option" in bad.stderr
+
+
+class _DriftingSensor:
+    """Sensor depth whose batches disagree in scale by 0.2 % each (a metric prior as a system sees it: noisy)."""
+
+    metric_exact = True
+    name = "drifting-sensor"
+
+    def __init__(self):
+        from slam_core.priors import make_prior
+
+        self.inner, self.k = make_prior("sensor"), 0
+
+    def predict(self, frames, pairs=()):
+        b = self.inner.predict(frames, pairs)
+        f = 1.0 + 0.002 * self.k
+        self.k += 1
+        for pf in b.frames:
+            pf.pts_cam, pf.depth = pf.pts_cam * f, pf.depth * f
+        return b
+
+
+def test_a_metric_prior_holds_the_scale(indoor_seq):
+    """With a metric prior (sensor depth) every frame's Sim(3) scale is held at 1 (scale auto), whatever small
+    scale disagreements its batches have; scale=estimate follows them and compounds them (what let the scale
+    wander by 23 % over a 1000-frame real sequence)."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors import make_prior
+
+    seq = BlendslamSequence(indoor_seq)
+    scales = {}
+    for mode in ("auto", "estimate"):
+        cfg = MonoEMConfig(buffer_size=3, input_stride=1, map_every=1, scale=mode)
+        slam = MonoEMGS(cfg, seq.camera, _DriftingSensor())
+        slam.initialize([seq[0], seq[1], seq[2]])
+        res = [slam.step(seq[i]) for i in range(3, 8)]
+        assert all(r.status in ("tracked", "relocalized") for r in res), [(r.status, r.stats) for r in res]
+        scales[mode] = [r.stats.get("scale") for r in res]
+        assert slam.hold_scale is (mode == "auto")
+    assert all(abs(s - 1.0) < 1e-9 for s in scales["auto"]), scales
+    assert all(s < 0.999 for s in scales["estimate"]), scales  # follows the batches' 0.2 % steps
+    with pytest.raises(Exception, match="scale"):
+        MonoEMConfig(scale="sometimes")
+    sim = MonoEMGS(MonoEMConfig(), seq.camera, make_prior("simulated:mapanything"))
+    assert sim.hold_scale is False  # a network's depth has a scale error: estimated per frame

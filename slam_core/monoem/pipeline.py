@@ -19,11 +19,12 @@ from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
 
 
-def _robust_sim3(src, dst, iters=3):
-    """Umeyama Sim(3) on pixel-aligned point pairs with trimming of the worst 20% (flying pixels)."""
+def _robust_sim3(src, dst, iters=3, with_scale=True):
+    """Umeyama Sim(3) (SE(3), s = 1, without ``with_scale``) on pixel-aligned point pairs with trimming of the
+    worst 20% (flying pixels)."""
     keep = np.ones(len(src), bool)
     for _ in range(iters):
-        R, t, s = umeyama(src[keep], dst[keep], with_scale=True)
+        R, t, s = umeyama(src[keep], dst[keep], with_scale=with_scale)
         r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
         keep = r <= np.percentile(r, 80)
     return R, t, s
@@ -64,6 +65,8 @@ class MonoEMGS:
         if mode not in MODES:
             raise ValueError(f"unknown MonoEM-GS mode {mode!r}")
         self.cfg, self.camera, self.prior, self.features, self.mode = cfg, camera, prior, features, mode
+        # a metric prior's depth is the scale (a sensor): a per-frame scale estimate would only add drift
+        self.hold_scale = cfg.scale == "hold" or (cfg.scale == "auto" and getattr(prior, "metric_exact", False))
         self.em_params, self.raster_params = cfg.params(EMParams), cfg.params(RasterRefineParams)
         self._cloud: list = []
         self.map: GaussianMap | None = None
@@ -134,7 +137,7 @@ class MonoEMGS:
         ok = (pb.conf.ravel() >= cfg.min_conf) & np.isfinite(Wb).all(1) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
-        R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3])
+        R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3], with_scale=not self.hold_scale)
         S_w_b = sim3(R, t, s)
         T_b_c = (inverse_general(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
             else inverse_general(self.poses[last.index]) @ self._const_velocity()

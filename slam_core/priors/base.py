@@ -53,6 +53,7 @@ class GeometryPrior:
     name = "prior"
     provides_poses = False
     provides_matches = False
+    metric_exact = False  # its depth is metric as measured (a depth sensor): a system may hold the scale at 1
 
     def predict(self, frames, pairs=()) -> PriorBatch:  # pragma: no cover - interface
         raise NotImplementedError

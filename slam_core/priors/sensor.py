@@ -9,6 +9,7 @@ from slam_core.priors.base import GeometryPrior, PriorBatch, PriorError, PriorFr
 
 class SensorPrior(GeometryPrior):
     name = "sensor"
+    metric_exact = True
 
     def __init__(self, max_depth: float = 0.0):
         self.max_depth = max_depth
