@@ -106,6 +106,25 @@ def test_set_overrides_and_run_axes_change_the_job():
     assert all(j.run["set"] == {"point_stride": 8} for j in s2.jobs)
 
 
+def test_sensor_effect_axes_reach_the_sequence_and_off_is_the_plain_sequence():
+    """blur / rolling_shutter / exposure / noise / distortion axes set the generator's effects; "off" (or 0,
+    false) is the effect-free sequence, the same job as a suite without the axis."""
+    base = 'name = "x"\n[[matrix]]\naxes = { kind = "outdoor", seed = 1, frames = 10, %s }\nsystems = [ { system = "s3po" } ]\n'
+    plain = parse_suite(base % 'resolution = "128x96"').jobs
+    s = parse_suite(base % 'resolution = "128x96", blur = ["off", 0.5], exposure = [false, "1"], noise = [0, "4000:3"]')
+    assert len(s.jobs) == 8 and len({j.id for j in s.jobs}) == 8
+    off = [j for j in s.jobs if j.axes == {"blur": "off", "exposure": False, "noise": 0}]
+    assert len(off) == 1 and off[0].id.split("-")[-1] == plain[0].id.split("-")[-1]  # the same sequence and run
+    on = [j for j in s.jobs if j.axes == {"blur": 0.5, "exposure": "1", "noise": "4000:3"}][0]
+    assert on.sequence["motion_blur"] == 0.5 and on.sequence["exposure"] and on.sequence["noise"] == [4000.0, 3.0]
+    rs = parse_suite(base % 'resolution = "128x96", rolling_shutter = [0.5]').jobs[0]
+    assert rs.sequence["rolling_shutter"] == 0.5
+    ds = parse_suite(base % 'resolution = "128x96", distortion = ["-0.1,0.01"]').jobs[0]
+    assert ds.sequence["distortion"][:2] == [-0.1, 0.01]
+    with pytest.raises(SuiteError, match="motion-blur"):
+        parse_suite(base % 'blur = [2.0]')
+
+
 @pytest.mark.parametrize("text, msg", [
     ("name = 'x'", "needs at least one [[matrix]]"),
     ("[[matrix]]\naxes = { kind = 'indoor' }\nsystems = [ { system = 'orbslam' } ]", "unknown system 'orbslam'"),

@@ -23,7 +23,11 @@ from slam_core.errors import BlendslamError
 #: generator axes -> GenerateConfig field
 GEN_AXES = {"kind": "kind", "seed": "seed", "frames": "frames", "resolution": "resolution", "trajectory": "trajectory",
             "texture": "texture", "fps": "fps", "hfov": "hfov_deg", "samples": "samples", "preset": "preset",
-            "denoise": "denoise", "surface_density": "surface_density"}
+            "denoise": "denoise", "surface_density": "surface_density",
+            # sensor effects (docs/dataset-format.md "Sensor effects"); off by default, "off" / 0 / false = off
+            "blur": "motion_blur", "rolling_shutter": "rolling_shutter", "exposure": "exposure", "noise": "noise",
+            "distortion": "distortion"}
+EFFECT_AXES = ("blur", "rolling_shutter", "exposure", "noise", "distortion")
 #: run axes -> the run's settings
 RUN_AXES = ("prior", "run_seed")
 SYSTEM_KEYS = {"system", "name", "baselines", "ablations", "prior", "features", "set", "frames", "seed"}
@@ -198,6 +202,8 @@ def _expand_matrix(m, where: str, mname: str) -> list[Job]:
                     gen["width"], gen["height"] = parse_resolution(v)
                 except BlendslamError as e:
                     raise SuiteError(f"{where}: {e}") from None
+            elif k in EFFECT_AXES and (v is False or v == 0 or (isinstance(v, str) and v.lower() in ("off", "none"))):
+                continue  # the effect off: the plain sequence (the same job as without the axis)
             else:
                 gen[GEN_AXES[k]] = v
         try:
