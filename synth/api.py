@@ -175,9 +175,6 @@ def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_f
 
     import bpy
 
-    from synth.blender.render import RenderSettings, configure
-    from synth.blender.scene import add_camera, build_scene, reset_scene
-
     extra = {
         "blender_version": bpy.app.version_string,
         "generator_version": synth.__version__,
@@ -204,26 +201,26 @@ def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_f
         n_points = int(meta.get("scene_points", 0))
         extra["scene_points"] = n_points
 
-    scene = reset_scene()
-    build_scene(layout)
-    clip = 150.0 if cfg.kind == "indoor" else 2000.0
-    render_camera = camera if dist is None else PinholeCamera(
-        dist.render_width, dist.render_height, camera.fx, camera.fy, dist.render_cx, dist.render_cy)
-    cam_obj = add_camera(scene, render_camera, clip_end=clip)
-    rs = RenderSettings.preset(cfg.preset, samples=cfg.samples, denoise=cfg.denoise, seed=cfg.seed)
-    rs.threads = threads
-    configure(scene, rs)
+    scene, cam_obj = build_blender_scene(cfg, layout, camera, threads)
     class_of = np.zeros(65536, np.uint16)
     for o in layout.objects:
         class_of[o.instance_id] = o.class_id
     class_of[0] = layout.classes_json()["instances"]["0"]["class_id"]
 
+    rate = render_sequence(cfg, start, traj, scene, cam_obj, out, writer, params, extra, class_of, progress, on_frame)
+    return GenerateResult(out, cfg.frames, True, rate, n_points)
+
+
+def render_sequence(cfg, start, traj, scene, cam_obj, out, writer, params, extra, class_of, progress, on_frame,
+                    place=None) -> float:
+    """Frames ``start ..`` of ``cfg.frames`` rendered and written, in a scratch folder inside ``out``, with a
+    progress bar; Ctrl-C stops after the frame on disk (and says how to resume). -> frames per second."""
     bar = Progress(cfg.frames, desc=f"generate {cfg.kind}", initial=start, enabled=progress)
     tmpdir = Path(tempfile.mkdtemp(prefix=".render_", dir=out))
     try:
         with _StopAfterFrame() as stop:
             _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar,
-                           on_frame, stop)
+                           on_frame, stop, place)
     except KeyboardInterrupt:
         bar.close()
         done = writer.read_meta().get("frames_done", 0)
@@ -234,7 +231,26 @@ def _generate_into(cfg, out, params, start, layout, camera, traj, progress, on_f
         for p in tmpdir.glob("*"):
             p.unlink()
         tmpdir.rmdir()
-    return GenerateResult(out, cfg.frames, True, bar.rate(), n_points)
+    return bar.rate()
+
+
+def build_blender_scene(cfg: GenerateConfig, layout: SceneLayout, camera: PinholeCamera, threads: int = 0):
+    """A fresh Blender scene of ``layout`` with the render camera and the render settings of ``cfg``:
+    -> (scene, camera object)."""
+    from synth.blender.render import RenderSettings, configure
+    from synth.blender.scene import add_camera, build_scene, reset_scene
+
+    dist = cfg.distortion_model()
+    scene = reset_scene()
+    build_scene(layout)
+    clip = 150.0 if cfg.kind == "indoor" else 2000.0
+    render_camera = camera if dist is None else PinholeCamera(
+        dist.render_width, dist.render_height, camera.fx, camera.fy, dist.render_cx, dist.render_cy)
+    cam_obj = add_camera(scene, render_camera, clip_end=clip)
+    rs = RenderSettings.preset(cfg.preset, samples=cfg.samples, denoise=cfg.denoise, seed=cfg.seed)
+    rs.threads = threads
+    configure(scene, rs)
+    return scene, cam_obj
 
 
 def _effects_meta(cfg) -> dict:
@@ -260,8 +276,9 @@ def _effects_meta(cfg) -> dict:
     return out
 
 
-def _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir):
-    """Render frame ``i`` (with the shutter's camera motion): -> RenderedFrame, the pose of each row [H, 3, 3]."""
+def _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir, place=None):
+    """Render frame ``i`` (with the shutter's camera motion): -> RenderedFrame, the pose of each row [H, 3, 3].
+    ``place(i)`` puts the scene at frame ``i`` (default: the camera at ``traj``'s pose; no shutter then)."""
     from synth.blender.render import RenderedFrame, render_frame, render_geometry
     from synth.blender.scene import key_camera_motion, set_camera_pose
 
@@ -269,7 +286,7 @@ def _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir):
     exr = tmpdir / f"frame{i:06d}.exr"
     sh = cfg.shutter()
     if not sh.active:
-        set_camera_pose(cam_obj, T)
+        place(i) if place is not None else set_camera_pose(cam_obj, T)
         return render_frame(scene, exr), T[None, :3, :3]
     t = float(traj.timestamps[i])
     key_camera_motion(scene, cam_obj, i, sh.key_offsets(), spline(sh.key_times(t, cfg.fps)))
@@ -283,7 +300,8 @@ def _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir):
     return fr, R_rows
 
 
-def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar, on_frame, stop):
+def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, extra, class_of, bar, on_frame, stop,
+                   place=None):
     from synth.blender.render import configure_shutter
     from synth.effects import FrameEffects, PoseSpline
 
@@ -294,7 +312,7 @@ def _render_frames(cfg, start, traj, scene, cam_obj, tmpdir, writer, params, ext
         configure_shutter(scene, sh.cycles())
         spline = PoseSpline(traj.timestamps, traj.T_world_cam)
     for i in range(start, cfg.frames):
-        fr, R_rows = _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir)
+        fr, R_rows = _render_one(cfg, i, traj, spline, scene, cam_obj, tmpdir, place)
         rgb, depth, normal_world, instance = fr.rgb, fr.depth, fr.normal_world, fr.instance
         if effects.any:
             rgb, depth, normal_world, instance = effects.apply(i, fr.rgb_linear, depth, normal_world, instance,

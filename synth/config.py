@@ -57,7 +57,7 @@ class GenerateConfig:
     def resolved(self) -> "GenerateConfig":
         """Validate and fill the kind's defaults; raises GenerateError with a one-line reason."""
         if self.kind not in KINDS:
-            raise GenerateError(f"unknown scene kind {self.kind!r} (choose from {', '.join(KINDS)})")
+            raise GenerateError(f"unknown scene kind {self.kind!r} (choose from {', '.join(KINDS)}, or scene --blend FILE)")
         d = DEFAULTS[self.kind]
         c = GenerateConfig(**asdict(self))
         c.trajectory = c.trajectory or d["trajectory"]

@@ -58,12 +58,13 @@ class SequenceWriter:
         except json.JSONDecodeError:
             return {"format": "corrupt"}
 
-    def write_static(self, camera: PinholeCamera, layout: SceneLayout, lens: dict | None = None) -> None:
-        """intrinsics.json and classes.json; ``lens``: a distortion model's keys (synth.effects)."""
+    def write_static(self, camera: PinholeCamera, layout: SceneLayout | dict, lens: dict | None = None) -> None:
+        """intrinsics.json and classes.json (of ``layout``, or the classes.json object itself); ``lens``: a
+        distortion model's keys (synth.effects)."""
         intr = {**camera.to_dict(), "model": "pinhole", "pixel_convention": "opencv (0,0) = centre of top-left pixel",
                 "depth_unit": "m", "depth": "planar z", **(lens or {})}
         write_json_atomic(self.root / "intrinsics.json", intr)
-        write_json_atomic(self.root / "classes.json", layout.classes_json())
+        write_json_atomic(self.root / "classes.json", layout if isinstance(layout, dict) else layout.classes_json())
 
     def write_scene_points(self, layout: SceneLayout, density: float, seed: int, max_points: int = 5_000_000) -> int:
         rng = np.random.default_rng(np.random.SeedSequence([seed, 3003]))
@@ -80,13 +81,18 @@ class SequenceWriter:
             col.append(np.round(linear_to_srgb(albedo) * 255).astype(np.uint8))
             inst.append(np.full(len(p), o.instance_id, np.uint16))
             cls.append(np.full(len(p), o.class_id, np.uint16))
-        dtype = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"),
-                 ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("instance", "u2"), ("class", "u2")]
         if pts:
             P, N, C = np.concatenate(pts), np.concatenate(nrm), np.concatenate(col)
             I, K = np.concatenate(inst), np.concatenate(cls)
         else:
             P = N = np.zeros((0, 3)); C = np.zeros((0, 3), np.uint8); I = K = np.zeros(0, np.uint16)
+        return self.write_points(P, N, C, I, K, [f"blendslam scene_points: density {density:.3f} per m^2, world frame, "
+                                                 "metres", "colour = material mean albedo (sRGB)"])
+
+    def write_points(self, P, N, C, I, K, comments: list[str]) -> int:
+        """scene_points.ply from positions, normals [M, 3], sRGB colours [M, 3] uint8, instance and class ids [M]."""
+        dtype = [("x", "f4"), ("y", "f4"), ("z", "f4"), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"),
+                 ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("instance", "u2"), ("class", "u2")]
         v = np.zeros(len(P), dtype)
         for k, name in enumerate("xyz"):
             v[name] = P[:, k]
@@ -95,8 +101,7 @@ class SequenceWriter:
             v[name] = C[:, k]
         v["instance"], v["class"] = I, K
         with atomic_path(self.root / "scene_points.ply") as tmp:
-            write_ply(tmp, v, comments=[f"blendslam scene_points: density {density:.3f} per m^2, world frame, metres",
-                                        "colour = material mean albedo (sRGB)"])
+            write_ply(tmp, v, comments=comments)
         return len(v)
 
     def write_frame(self, i: int, rgb, depth, normal_cam, instance, class_id) -> None:

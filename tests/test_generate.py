@@ -36,37 +36,51 @@ def test_layout_of_the_sequence_folder(indoor_seq):
     assert intr["cx"] == 79.5 and intr["cy"] == 59.5 and intr["fx"] == intr["fy"]
 
 
-def test_depth_backprojects_onto_the_true_surface(indoor_seq):
-    seq = BlendslamSequence(indoor_seq)
+def depth_on_surface(root, frames, min_valid=0.99):
+    """Depth of ``frames`` back-projected with the GT pose onto scene_points.ply: per frame the distance
+    to the nearest surface sample, the point-to-plane distance to it (also / depth), whether its
+    instance is the pixel's, and the normal agreement; -> list of dicts of arrays."""
+    seq = BlendslamSequence(root)
     pts = seq.scene_points()
     P = np.stack([pts["x"], pts["y"], pts["z"]], 1)
     N = np.stack([pts["nx"], pts["ny"], pts["nz"]], 1)
     tree = cKDTree(P)
-    for i in (0, len(seq) - 1):
+    out = []
+    for i in frames:
         f = seq[i]
         Xw, m = _world_points(seq, f)
-        assert m.mean() > 0.99  # a closed room: every pixel sees a surface
+        assert m.mean() > min_valid
         d, j = tree.query(Xw)
-        assert np.median(d) < 0.01                       # to the nearest surface sample
-        assert np.median(np.abs(((Xw - P[j]) * N[j]).sum(1))) < 0.001  # to the surface itself
-        # the nearest true-surface sample belongs to the instance the pixel is labelled with
-        assert (pts["instance"][j] == f.instance[m]).mean() > 0.95
-        # normals (camera frame on disk) agree with the true surface normals
+        plane = np.abs(((Xw - P[j]) * N[j]).sum(1))
         n_world = f.normal[m] @ f.T_world_cam[:3, :3].T
-        assert np.median((n_world * N[j]).sum(1)) > 0.99
+        out.append({"nearest": d, "plane": plane, "plane_rel": plane / f.depth[m],
+                    "same_instance": pts["instance"][j] == f.instance[m], "normal_dot": (n_world * N[j]).sum(1)})
+    return out
 
 
-def test_depth_warps_between_frames(indoor_seq):
-    """Depth of frame i, moved to frame j with the GT poses, agrees with frame j's depth."""
+def test_depth_backprojects_onto_the_true_surface(indoor_seq):
     seq = BlendslamSequence(indoor_seq)
-    fi, fj = seq[0], seq[len(seq) - 1]
+    for r in depth_on_surface(indoor_seq, (0, len(seq) - 1)):  # a closed room: every pixel sees a surface
+        assert np.median(r["nearest"]) < 0.01             # to the nearest surface sample
+        assert np.median(r["plane"]) < 0.001               # to the surface itself
+        # the nearest true-surface sample belongs to the instance the pixel is labelled with
+        assert r["same_instance"].mean() > 0.95
+        # normals (camera frame on disk) agree with the true surface normals
+        assert np.median(r["normal_dot"]) > 0.99
+
+
+def warp_agreement(root, i, j):
+    """Depth of frame i moved to frame j with the GT poses, against frame j's bilinear depth where all
+    four neighbours show the same instance: -> (in-bounds fraction, same-surface fraction, |diff| [m],
+    depth there [m])."""
+    seq = BlendslamSequence(root)
+    fi, fj = seq[i], seq[j]
     Xw, m = _world_points(seq, fi)
     T_cam_world = np.linalg.inv(fj.T_world_cam)
     Xc = Xw @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
     uv, z = seq.camera.project(Xc)
     W, H = seq.camera.width, seq.camera.height
     inb = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] < H - 1)
-    assert inb.mean() > 0.5
     u, v, z, inst_i = uv[inb, 0], uv[inb, 1], z[inb], fi.instance[m][inb]
     u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
     a, b = u - u0, v - v0
@@ -75,9 +89,16 @@ def test_depth_warps_between_frames(indoor_seq):
     same = np.all([fj.instance[r, c] == inst_i for r, c in corners], axis=0)
     d = ((1 - a) * (1 - b) * fj.depth[v0, u0] + a * (1 - b) * fj.depth[v0, u0 + 1]
          + (1 - a) * b * fj.depth[v0 + 1, u0] + a * b * fj.depth[v0 + 1, u0 + 1])
-    diff = np.abs(d - z)[same]
-    assert same.mean() > 0.7
-    print(f"warp 0->{len(seq) - 1}: median {np.median(diff):.5f} m, p90 {np.percentile(diff, 90):.5f} m, n={diff.size}")
+    return inb.mean(), same.mean(), np.abs(d - z)[same], z[same]
+
+
+def test_depth_warps_between_frames(indoor_seq):
+    """Depth of frame i, moved to frame j with the GT poses, agrees with frame j's depth."""
+    last = len(BlendslamSequence(indoor_seq)) - 1
+    inb, same, diff, _ = warp_agreement(indoor_seq, 0, last)
+    assert inb > 0.5
+    assert same > 0.7
+    print(f"warp 0->{last}: median {np.median(diff):.5f} m, p90 {np.percentile(diff, 90):.5f} m, n={diff.size}")
     assert np.median(diff) < 0.002 and np.percentile(diff, 90) < 0.01
 
 
@@ -105,22 +126,27 @@ def test_planar_depth_reads_constant_on_a_fronto_parallel_plane(tmp_path):
     np.testing.assert_allclose(fr.depth, 3.0, atol=1e-4)  # planar z, not ray distance
 
 
-def test_labels_match_classes_json(indoor_seq):
-    seq = BlendslamSequence(indoor_seq)
-    classes = json.loads((indoor_seq / "classes.json").read_text())
+def labels_match_classes(root) -> set:
+    """Every instance id of every label image is in classes.json, the class image is the instance's
+    class, the class table names each instance's class: -> the class names seen."""
+    seq = BlendslamSequence(root)
+    classes = json.loads((Path(root) / "classes.json").read_text())
     inst = {int(k): v for k, v in classes["instances"].items()}
+    lut = np.zeros(65536, np.uint16)
+    for k, v in inst.items():
+        lut[k] = v["class_id"]
+        assert classes["classes"][str(v["class_id"])] == v["class"]
     seen = set()
     for f in seq:
         ids = np.unique(f.instance)
         assert set(ids.tolist()) <= set(inst)
-        lut = np.zeros(65536, np.uint16)
-        for k, v in inst.items():
-            lut[k] = v["class_id"]
         np.testing.assert_array_equal(f.class_id, lut[f.instance])
         seen |= {inst[i]["class"] for i in ids}
-        for k, v in inst.items():
-            assert classes["classes"][str(v["class_id"])] == v["class"]
-    assert {"wall", "floor"} <= seen
+    return seen
+
+
+def test_labels_match_classes_json(indoor_seq):
+    assert {"wall", "floor"} <= labels_match_classes(indoor_seq)
 
 
 def test_tum_files_read_by_evo_and_reader_roundtrip(indoor_seq):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import sys
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,17 +47,12 @@ class RenderSettings:
 
 
 def configure(scene: bpy.types.Scene, rs: RenderSettings) -> None:
-    r = scene.render
-    r.engine = "CYCLES"
+    """The project's Cycles settings (the look of a generated scene) plus the data passes and output."""
     c = scene.cycles
-    c.device = "CPU"
-    c.samples = rs.samples
+    configure_output(scene, samples=rs.samples, denoise=rs.denoise, seed=rs.seed, threads=rs.threads)
     c.use_adaptive_sampling = rs.samples > 8
-    c.seed = rs.seed
     c.use_animated_seed = False
-    c.use_denoising = rs.denoise
     if rs.denoise:
-        c.denoiser = "OPENIMAGEDENOISE"
         c.denoising_input_passes = "RGB_ALBEDO_NORMAL"
         c.denoising_prefilter = "FAST"
     c.max_bounces = rs.max_bounces
@@ -76,21 +73,40 @@ def configure(scene: bpy.types.Scene, rs: RenderSettings) -> None:
     c.ao_bounces_render = 1
     scene.world.light_settings.distance = 2.0
     c.sample_clamp_indirect = 10.0
-    r.use_persistent_data = True
-    r.threads_mode = "FIXED" if rs.threads else "AUTO"
-    if rs.threads:
-        r.threads = rs.threads
+    r = scene.render
     r.dither_intensity = 0.0
     r.film_transparent = False
-    r.use_compositing = False
-    r.use_sequencer = False
     vs = scene.view_settings
     scene.display_settings.display_device = "sRGB"
     vs.view_transform = "Standard"
     vs.look = "None"
     vs.exposure = 0.0
     vs.gamma = 1.0
-    vl = scene.view_layers[0]
+
+
+def configure_output(scene: bpy.types.Scene, samples: int | None = None, denoise: bool | None = None,
+                     seed: int | None = None, threads: int = 0) -> None:
+    """What every render of ours needs, whatever the scene's own look: Cycles on the CPU, the data
+    passes (depth, normals, object index) of one view layer in a multilayer EXR, no compositing; and the
+    samples / denoising / seed given (None: the scene's own)."""
+    r = scene.render
+    r.engine = "CYCLES"
+    c = scene.cycles
+    c.device = "CPU"
+    for attr, value in (("samples", samples), ("seed", seed), ("use_denoising", denoise)):
+        if value is not None:
+            setattr(c, attr, value)
+    if c.use_denoising:
+        c.denoiser = "OPENIMAGEDENOISE"
+    r.use_persistent_data = True
+    r.threads_mode = "FIXED" if threads else "AUTO"
+    if threads:
+        r.threads = threads
+    r.use_compositing = False
+    r.use_sequencer = False
+    vl = render_layer(scene)
+    for other in scene.view_layers:
+        other.use = other == vl
     vl.use_pass_combined = True
     vl.use_pass_z = True
     vl.use_pass_normal = True
@@ -102,6 +118,11 @@ def configure(scene: bpy.types.Scene, rs: RenderSettings) -> None:
     im.exr_codec = "ZIP"
 
 
+def render_layer(scene: bpy.types.Scene) -> bpy.types.ViewLayer:
+    """The one view layer we render: the first that the scene renders (else its first)."""
+    return next((vl for vl in scene.view_layers if vl.use), scene.view_layers[0])
+
+
 @dataclass
 class RenderedFrame:
     rgb: np.ndarray        # [H, W, 3] uint8 sRGB
@@ -111,16 +132,24 @@ class RenderedFrame:
     rgb_linear: np.ndarray | None = None  # [H, W, 3] float32 linear light (the Combined pass)
 
 
-def _quiet_render(scene):
-    """Render with Cycles' per-tile chatter on stdout silenced (our own progress bar is on stderr)."""
+@contextmanager
+def stdout_silenced():
+    """File descriptor 1 to /dev/null (Blender's C code prints there; our own progress bar is on stderr)."""
+    sys.stdout.flush()
     fd = os.dup(1)
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 1)
-            result = bpy.ops.render.render(write_still=True, scene=scene.name)
+            yield
     finally:
         os.dup2(fd, 1)
         os.close(fd)
+
+
+def _quiet_render(scene):
+    """Render with Cycles' per-tile chatter on stdout silenced."""
+    with stdout_silenced():
+        result = bpy.ops.render.render(write_still=True, scene=scene.name)
     if result != {"FINISHED"}:
         raise RenderError(f"Cycles did not finish the frame ({', '.join(sorted(result))})")
 
@@ -135,7 +164,7 @@ def render_frame(scene: bpy.types.Scene, tmp_exr: Path) -> RenderedFrame:
         raise RenderError(f"Cycles wrote no image for this frame ({tmp_exr.name})")
     ch = read_exr_channels(tmp_exr)
     tmp_exr.unlink()
-    prefix = "ViewLayer."
+    prefix = render_layer(scene).name + "."
     rgb_lin = np.stack([ch[prefix + f"Combined.{c}"] for c in "RGB"], -1)
     rgb = srgb8(rgb_lin)
     z = ch[prefix + "Depth.Z"]
