@@ -386,3 +386,25 @@ def test_what_cannot_be_honoured_is_one_line_and_no_folder(tmp_path, capsys):
     r = run_cli("generate", "scene", "--blend", tmp_path / "missing.blend", "--out", tmp_path / "cli")
     assert r.returncode == 2 and "no such file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "cli").exists()
+
+
+def test_object_linked_from_a_library_renders_and_is_labelled(tmp_path):
+    from synth.blend_scene import SceneConfig, generate_scene
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _box("libbox", (0.6, 0.6, 0.6), (0.2, 0.0, 0.9), bpy.context.scene.collection)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "lib.blend"))
+    build_props_scene(tmp_path / "main.blend", resolution=(64, 48))
+    with bpy.data.libraries.load(str(tmp_path / "lib.blend"), link=True) as (_, dst):
+        dst.objects = ["libbox"]
+    bpy.context.scene.collection.objects.link(dst.objects[0])
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "main.blend"))
+    out = tmp_path / "seq"
+    generate_scene(SceneConfig(str(tmp_path / "main.blend"), frame_start=1, frame_end=2), out, progress=False)
+    classes = json.loads((out / "classes.json").read_text())
+    lib_id = next(int(k) for k, v in classes["instances"].items() if v["name"] == "libbox [lib.blend]")
+    seq = BlendslamSequence(out)
+    assert (seq[0].instance == lib_id).sum() > 20
+    assert (seq.scene_points()["instance"] == lib_id).sum() > 100
+    r = depth_on_surface(out, (0, 1), min_valid=0.5)
+    assert all(np.percentile(x["plane_rel"], 90) < 5e-4 and x["same_instance"].mean() > 0.95 for x in r)
