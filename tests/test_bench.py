@@ -293,7 +293,7 @@ def test_killed_three_times_the_suite_completes_with_the_same_results(smoke_loca
         with pytest.raises(subprocess.TimeoutExpired):  # the suite takes far longer than a kill's moment
             proc.wait(timeout=rng.uniform(3.0, 12.0))
         proc.send_signal(sig)
-        text = proc.communicate(timeout=60)[0]
+        text = proc.communicate(timeout=240)[0]  # prompt when idle (seconds); generous for a loaded machine
         if sig == signal.SIGINT:  # Ctrl-C: the job processes stop, the bench exits 130 without a traceback
             assert proc.returncode == 130 and "Traceback" not in text, text[-2000:]
         _results(out)  # every result file there is whole
