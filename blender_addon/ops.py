@@ -188,6 +188,45 @@ class BLENDSLAM_OT_generate(JobOperator, bpy.types.Operator):
         return f"generated {context.scene.blendslam.frames} frames into {self._out}"
 
 
+class BLENDSLAM_OT_generate_scene(JobOperator, bpy.types.Operator):
+    """Render a labelled sequence of this scene through its active camera over the frame range (a copy of the
+    open file is saved and rendered in a subprocess: blendslam generate scene --blend)"""
+
+    bl_idname = "blendslam.generate_scene"
+    bl_label = "Generate from this scene"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene.camera is None:
+            cls.poll_message_set("the scene has no active camera")
+            return False
+        return super().poll(context)
+
+    def make_job(self, context):
+        s, scene = context.scene.blendslam, context.scene
+        name = bpy.path.clean_name(bpy.path.display_name_from_filepath(bpy.data.filepath) or "untitled")
+        out = _folder(s.generate_out) or output_folder(context) / f"scene-{name}-{scene.frame_start}-{scene.frame_end}"
+        self._out, self._tmp = out, tempfile.mkdtemp(prefix="blendslam_scene_")
+        copy = Path(self._tmp) / f"{name}.blend"  # what is open now, unsaved changes included; the file itself untouched
+        bpy.ops.wm.save_as_mainfile(filepath=str(copy), copy=True, check_existing=False)
+        argv = [*_cli(context), "generate", "scene", "--blend", copy, "--camera", scene.camera.name,
+                "--frames", f"{scene.frame_start}:{scene.frame_end}", "--out", out]
+        if s.scene_samples > 0:
+            argv += ["--samples", s.scene_samples]
+        return jobs.Job("generate scene", [jobs.Step(argv, f"rendering {name} ({scene.camera.name})")])
+
+    def finish(self, context, job):
+        context.scene.blendslam.sequence = str(self._out)
+        n = context.scene.frame_end - context.scene.frame_start + 1
+        return f"generated {n} frames of this scene into {self._out}"
+
+    def cleanup(self):
+        if getattr(self, "_tmp", None):
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+
 class BLENDSLAM_OT_run_slam(_ImportsRun, bpy.types.Operator):
     """Run the SLAM system over the sequence (in a subprocess), then import its map and trajectory"""
 
@@ -636,7 +675,7 @@ def menu_export(self, context):
     self.layout.operator(BLENDSLAM_OT_export_ply.bl_idname, text="3D Gaussian Splat (.ply)")
 
 
-classes = (BLENDSLAM_OT_generate, BLENDSLAM_OT_run_slam, BLENDSLAM_OT_import_map, BLENDSLAM_OT_import_trajectory,
+classes = (BLENDSLAM_OT_generate, BLENDSLAM_OT_generate_scene, BLENDSLAM_OT_run_slam, BLENDSLAM_OT_import_map, BLENDSLAM_OT_import_trajectory,
            BLENDSLAM_OT_query, BLENDSLAM_OT_classes, BLENDSLAM_OT_reset_colors, BLENDSLAM_OT_bench,
            BLENDSLAM_OT_open_report, BLENDSLAM_OT_cancel, BLENDSLAM_OT_import_ply, BLENDSLAM_OT_export_ply,
            BLENDSLAM_FH_ply)

@@ -24,6 +24,9 @@ class BLENDSLAM_PG_settings(bpy.types.PropertyGroup):
     height: bpy.props.IntProperty(name="Height", default=240, min=16, max=8192)
     generate_out: bpy.props.StringProperty(name="Output", subtype="DIR_PATH",
                                            description="Sequence folder to write (empty: in the default output folder)")
+    scene_samples: bpy.props.IntProperty(name="Scene samples", default=0, min=0, max=65536,
+                                         description="Generate from this scene: Cycles samples per pixel "
+                                                     "(0: the file's own setting)")
     # run SLAM
     system: bpy.props.EnumProperty(name="System", items=SYSTEMS)
     sequence: bpy.props.StringProperty(name="Sequence", subtype="DIR_PATH", description="The sequence folder")

@@ -272,7 +272,8 @@ def test_install_enable_disable_and_operators_with_bad_input(addon_zip, syntheti
     assert set(drawn) == {"BLENDSLAM_PT_main", "BLENDSLAM_PT_generate", "BLENDSLAM_PT_run", "BLENDSLAM_PT_import",
                           "BLENDSLAM_PT_bench", "BLENDSLAM_PT_query"}
     assert {"bench_suite", "bench_out", "bench_workers", "blendslam.bench"} <= set(drawn["BLENDSLAM_PT_bench"])
-    assert drawn["BLENDSLAM_PT_generate"][-1] == "blendslam.generate" and "kind" in drawn["BLENDSLAM_PT_generate"]
+    assert drawn["BLENDSLAM_PT_generate"][-2:] == ["blendslam.generate", "blendslam.generate_scene"]
+    assert "kind" in drawn["BLENDSLAM_PT_generate"]
     assert {"system", "sequence", "prior", "features", "blendslam.run_slam"} <= set(drawn["BLENDSLAM_PT_run"])
     assert {"blendslam.import_map", "blendslam.import_trajectory"} <= set(drawn["BLENDSLAM_PT_import"])
     assert drawn["BLENDSLAM_PT_query"].count("color") == len(out["legend"])  # the legend's swatches
@@ -846,3 +847,59 @@ def test_sky_gaussians_reach_the_scene_and_hide(tmp_path):
     np.savez(tmp_path / "back.npz", **arrays)
     ply_from_map_bundle(tmp_path / "back.npz", tmp_path / "back.ply")
     assert GaussianMap.load_ply(tmp_path / "back.ply").sky.tolist() == sky.tolist()
+
+
+SCENE_SCRIPT = r"""
+import json, sys
+import bpy, addon_utils
+zip_path, out = sys.argv[1:3]
+bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+addon_utils.enable("bl_ext.user_default.blendslam", default_set=True)
+bpy.ops.wm.read_factory_settings(use_empty=True)
+addon_utils.enable("bl_ext.user_default.blendslam", default_set=True)
+scene = bpy.context.scene
+no_cam = bpy.types.BLENDSLAM_OT_generate_scene.poll(bpy.context)
+bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0))
+bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0, 0, -0.5))
+cam = bpy.data.objects.new("shot", bpy.data.cameras.new("shot"))
+scene.collection.objects.link(cam)
+scene.camera = cam
+cam.rotation_euler = (1.2, 0, 0.3)
+for f, x in ((1, 0.0), (4, 0.4)):
+    cam.location = (x - 1.0, -4.0, 1.2)
+    cam.keyframe_insert("location", frame=f)
+scene.frame_start, scene.frame_end = 1, 4
+scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 32, 100
+scene.render.engine = "CYCLES"
+scene.cycles.samples, scene.cycles.use_denoising = 2, False
+s = scene.blendslam
+s.generate_out, s.scene_samples = out, 2
+try:
+    result, message = sorted(bpy.ops.blendslam.generate_scene()), ""
+except RuntimeError as e:
+    result, message = ["ERROR"], str(e).strip()
+print("RESULT " + json.dumps({"no_camera_poll": no_cam, "result": result, "message": message, "sequence": s.sequence,
+                              "status": bpy.context.window_manager.blendslam_status, "file": bpy.data.filepath}))
+"""
+
+
+def test_generate_from_this_scene(addon_zip, tmp_path):
+    """The panel's "Generate from this scene": the open (unsaved) scene is copied to a .blend and rendered by
+    `blendslam generate scene` in the add-on's subprocess; greyed out without a camera; the sequence reads."""
+    script = tmp_path / "scene.py"
+    script.write_text(SCENE_SCRIPT)
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender_user"), "HOME": str(tmp_path)}
+    env.pop("BLENDSLAM_PYTHON", None)
+    out = tmp_path / "seq"
+    p = subprocess.run([sys.executable, str(script), str(addon_zip), str(out)], capture_output=True, text=True, env=env,
+                       timeout=600, cwd=tmp_path)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, p.stdout[-2000:] + p.stderr[-2000:]
+    res = json.loads(line[7:])
+    assert res["no_camera_poll"] is False and res["result"] == ["FINISHED"], res
+    assert res["sequence"] == str(out) and "generated 4 frames of this scene" in res["status"] and res["file"] == ""
+    from slam_core.data import BlendslamSequence
+
+    seq = BlendslamSequence(out)
+    assert len(seq) == 4 and seq.camera.width == 48 and seq[3].depth.max() > 0
+    assert np.linalg.norm(seq.groundtruth_poses()[3][:3, 3] - seq.groundtruth_poses()[0][:3, 3]) == pytest.approx(0.4, abs=1e-4)
