@@ -381,3 +381,13 @@ def test_the_blender_regression_script_runs_a_suite_against_a_bench_folder(smoke
     p = subprocess.run([*script, "--suite", "smoke", "--against", str(better), "--bench-out", str(out)],
                        capture_output=True, text=True, timeout=600, env=_env(bench_cache), cwd=ROOT)
     assert p.returncode == 1 and "FAIL" in p.stdout and r["job"]["label"] in p.stdout, p.stdout + p.stderr
+
+
+def test_the_progress_line_gives_every_variant_in_one_unit():
+    from blendslam.bench.runner import _short
+
+    line = _short({"status": "ok", "variants": {"S3PO-GS": {"ate_rmse_m": 0.12, "ate_pct_path": 0.15, "psnr": 23.0},
+                                                "naive": {"ate_rmse_m": 2.1, "ate_pct_path": 7.3}}})
+    assert line == "S3PO-GS: ATE 0.15% PSNR 23 | naive: ATE 7.30%"  # not 12.00 cm beside 7.30 %
+    assert _short({"status": "ok", "variants": {"M": {"ate_rmse_m": 0.012}}}) == "M: ATE 1.20 cm"
+    assert _short({"status": "failed", "error": "x"}) == "FAILED: x"

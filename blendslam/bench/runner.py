@@ -58,11 +58,14 @@ def _short(res: dict) -> str:
     if res.get("status") != "ok":
         return f"FAILED: {res.get('error')}"
     parts = []
+    vs = res.get("variants", {}).values()
+    # one unit for the whole line (variants side by side): % of the path once any ATE reaches 0.5 m
+    pct = all(m.get("ate_pct_path") is not None for m in vs if "ate_rmse_m" in m) and any(
+        m.get("ate_rmse_m", 0) >= 0.5 for m in vs)
     for name, m in res.get("variants", {}).items():
         bits = []
         if "ate_rmse_m" in m:
-            bits.append(f"ATE {100 * m['ate_rmse_m']:.2f} cm" if m.get("ate_pct_path") is None or m["ate_rmse_m"] < 0.5
-                        else f"ATE {m['ate_pct_path']:.2f}%")
+            bits.append(f"ATE {m['ate_pct_path']:.2f}%" if pct else f"ATE {100 * m['ate_rmse_m']:.2f} cm")
         for k, lab in (("f1_5cm", "F1@5cm"), ("psnr", "PSNR")):
             if k in m and m[k] == m[k]:
                 bits.append(f"{lab} {m[k]:.3g}")
