@@ -638,7 +638,7 @@ def test_ply_import_menu_drop_crop_and_export_back(addon_zip, synthetic_run, tmp
     assert out["file_handler"] == ["blendslam.import_ply", ".ply"]
     changes_scene = {"blendslam.import_map", "blendslam.import_trajectory", "blendslam.run_slam", "blendslam.query",
                      "blendslam.classes", "blendslam.reset_colors", "blendslam.import_ply"}
-    assert all("REGISTER" in o for o in out["options"].values()) and len(out["options"]) == 12
+    assert all("REGISTER" in o for o in out["options"].values()) and len(out["options"]) == 13
     assert all("UNDO" in out["options"][k] for k in changes_scene)
     # idle, nothing chosen: nothing to cancel, no map to export, no run / sequence; generate and import_ply can go
     assert out["poll_idle"] == {"cancel": False, "export_ply": False, "import_map": False, "run_slam": False,
