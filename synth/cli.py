@@ -127,6 +127,11 @@ def run_generate(a) -> int:
         raise BlendslamError("--force and --resume exclude each other")
     if a.imu is not None and not a.imu > 0:
         raise GenerateError(f"--imu takes a rate in Hz > 0, got {a.imu}")
+    if a.imu is not None and not scene:
+        from synth.imu import MIN_POSES
+
+        if cfg.frames < MIN_POSES:  # refused before anything is rendered, not after
+            raise GenerateError(f"--imu needs {MIN_POSES} or more frames (its position spline), got --frames {cfg.frames}")
     if a.out is None and not (a.save_blend and not scene):
         raise GenerateError("--out FOLDER is required")
     if scene:

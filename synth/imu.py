@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from slam_core.errors import BlendslamError
 from synth.effects import PoseSpline
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -36,8 +37,11 @@ EUROC_NOISE = {"gyroscope_noise_density": 1.6968e-04, "gyroscope_random_walk": 1
                "accelerometer_noise_density": 2.0000e-3, "accelerometer_random_walk": 3.0000e-3}
 
 
-class ImuError(ValueError):
-    pass
+MIN_POSES = 6  # the quintic position spline's minimum
+
+
+class ImuError(BlendslamError, ValueError):
+    """Input an IMU cannot be simulated from (one line, exit 2)."""
 
 
 @dataclass
@@ -81,8 +85,8 @@ class ImuTrajectory(PoseSpline):
     def __init__(self, t: np.ndarray, T_world_cam: np.ndarray, T_cam_imu: np.ndarray = DEFAULT_T_CAM_IMU):
         t = np.asarray(t, np.float64)
         T = np.asarray(T_world_cam, np.float64)
-        if len(t) < 6:
-            raise ImuError(f"an IMU needs 6 or more ground-truth poses, the sequence has {len(t)}")
+        if len(t) < MIN_POSES:
+            raise ImuError(f"an IMU needs {MIN_POSES} or more ground-truth poses, the sequence has {len(t)}")
         if not np.all(np.diff(t) > 0):
             raise ImuError("the ground-truth timestamps must increase strictly")
         if not np.isfinite(T).all():

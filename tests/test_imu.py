@@ -102,4 +102,8 @@ def test_files_and_refusals(indoor_seq, tmp_path):
         simulate(*_circle(), ImuConfig(rate=0.0))
     r = run_cli("imu", tmp_path / "nowhere", timeout=120)
     assert r.returncode == 2 and "not found" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    # generate --imu on fewer frames than the spline needs: one line, exit 2, before anything is rendered
+    g = run_cli("generate", "indoor", "--frames", "4", "--imu", "200", "--out", tmp_path / "few", timeout=120)
+    assert g.returncode == 2 and "--imu needs 6 or more frames" in g.stderr and not (tmp_path / "few").exists()
+    assert "internal error" not in g.stderr and len(g.stderr.strip().splitlines()) == 1
     assert GRAVITY[2] == -9.81 and imu_for_sequence  # the world is z up
