@@ -288,8 +288,10 @@ def test_killed_three_times_the_suite_completes_with_the_same_results(smoke_loca
     cmd = _bench_cmd("smoke", "--out", out, "--workers", 2, *SMOKE_ARGS, "--cache", bench_cache, "--quiet")
     rng = random.Random(7)
     for sig in (signal.SIGKILL, signal.SIGINT, signal.SIGKILL):  # kill -9, Ctrl-C, kill -9
+        # Ctrl-C's disposition as in a terminal: a test run started as a background job (`cmd &`) ignores SIGINT,
+        # its children inherit that through exec, and the bench would never see the Ctrl-C (as test_generate's)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(bench_cache),
-                                cwd=ROOT)
+                                cwd=ROOT, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         with pytest.raises(subprocess.TimeoutExpired):  # the suite takes far longer than a kill's moment
             proc.wait(timeout=rng.uniform(3.0, 12.0))
         proc.send_signal(sig)
