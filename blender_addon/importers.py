@@ -32,7 +32,6 @@ RUN_KEY, PART_KEY = "blendslam_run", "blendslam_part"
 ESTIMATE_COLOR, GT_COLOR = (1.0, 0.35, 0.05), (0.1, 0.85, 0.25)
 ELLIPSOID_LIMIT = 500_000  # above this many Gaussians the map starts in points mode
 SOLID_COLOUR_VERTS = 6_000_000  # Solid Colours realizes the ellipsoids: on while that is at most this many vertices
-ICO_VERTS = {1: 12, 2: 42, 3: 162, 4: 642}  # the Ico Sphere node's vertices by subdivisions
 
 
 class ImportFailure(Exception):
@@ -98,7 +97,8 @@ def import_map(b: Bundle, root, coll, run: str, created: Created, ellipsoids: bo
     modifier_input(mod, "Size", float(size))
     detail = 2 if b.n <= 200_000 else 1
     modifier_input(mod, "Detail", detail)
-    modifier_input(mod, "Solid Colours", b.n * ICO_VERTS[detail] <= SOLID_COLOUR_VERTS)
+    ico_verts = 10 * 4 ** (detail - 1) + 2  # the Ico Sphere node's vertices at that many subdivisions
+    modifier_input(mod, "Solid Colours", b.n * ico_verts <= SOLID_COLOUR_VERTS)
     return obj
 
 

@@ -196,10 +196,12 @@ def render_parity(run, data=None, frames: int = 3, samples: int = 32, scale: flo
     (the Gaussian falloff material) and as the default ellipsoids, and compare each with the core's own
     render of the map (``slam_core.raster``) at the same estimated pose: PSNR per frame.
 
-    Frames: ``frames`` evenly spaced over the trajectory. Settings that make Cycles a pinhole camera
-    like the core's: a 1-pixel box filter, no bounces but transparent ones, a black world (the core's
-    background), Standard view transform (the map's sRGB colours come back out as sRGB), no denoising.
-    ``scale`` renders both at that fraction of the sequence's resolution (the core with a scaled K).
+    Frames: ``frames`` evenly spaced over the trajectory. Three draws: ``splats`` (``use_splats``: the
+    falloff material, a 1-pixel box filter, sRGB blending under the view transform Raw), ``splats-linear``
+    (the same blending linear colours, Standard view) and ``ellipsoids`` (the default draw, Standard). All
+    on a black world (the core's background), no bounces but transparent ones, no denoising. The map, poses
+    and sequence are the bundle's (``export_bundle``, as the add-on imports them); ``scale`` renders both at
+    that fraction of the sequence's resolution (the core with a resized K).
     """
     import bpy
     import torch
@@ -230,16 +232,11 @@ def render_parity(run, data=None, frames: int = 3, samples: int = 32, scale: flo
     scene.cycles.transparent_max_bounces = transparent_bounces
     scene.world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
     gm = GaussianMap.load_ply(run / "map.ply")
-    from blendslam.blender_bundle import _resolve_data
     from slam_core.data import open_sequence
-    from slam_core.io.tum import read_tum
 
-    cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
-    seq = open_sequence(_resolve_data(run, data, cfg)[0])
-    cam = seq.camera.resized(W, H) if (W, H) != (seq.camera.width, seq.camera.height) else seq.camera
-
-    _, T_est = read_tum(run / "trajectory.txt")
-    ids = np.asarray(b.frame_ids)
+    seq_cam = open_sequence(b.info["data"]).camera  # the sequence the bundle resolved (it has a camera)
+    cam = seq_cam.resized(W, H) if (W, H) != (seq_cam.width, seq_cam.height) else seq_cam
+    T_est, ids = np.asarray(b.T_world_cam), np.asarray(b.frame_ids)  # OpenCV axes, as in trajectory.txt
     pick = np.unique(np.linspace(0, len(ids) - 1, frames).round().astype(int))
     modes = (("splats", dict(splats=True, srgb=True)), ("splats-linear", dict(splats=True, srgb=False)),
              ("ellipsoids", dict(splats=False, srgb=False)))

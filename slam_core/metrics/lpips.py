@@ -136,14 +136,16 @@ def load_lpips(net: str = "alex", hub_dir: str | Path | None = None, prefer_pack
     heads = heads_path(net)
     model = None
     if prefer_package:
-        try:  # the package itself, when it imports (it needs a working torchvision)
+        prev = torch.hub.get_dir()
+        try:  # the package itself, when it imports (it needs a working torchvision, which reads the hub dir)
             import lpips as _lp
 
-            if hub_dir is not None:
-                torch.hub.set_dir(str(hub_dir))
+            torch.hub.set_dir(str(bb.parent.parent))
             model = _lp.LPIPS(net=net, version="0.1", verbose=False).eval()
         except Exception:  # noqa: BLE001  (ImportError, or torchvision's ops failing to register)
             model = None
+        finally:
+            torch.hub.set_dir(prev)  # the caller's torch keeps its own hub folder
     if model is None:
         model = _Lpips(net, torch.load(bb, map_location="cpu", weights_only=True),
                        torch.load(heads, map_location="cpu", weights_only=True))
