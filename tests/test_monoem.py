@@ -180,3 +180,56 @@ def test_a_metric_prior_holds_the_scale(indoor_seq):
         MonoEMConfig(scale="sometimes")
     sim = MonoEMGS(MonoEMConfig(), seq.camera, make_prior("simulated:mapanything"))
     assert sim.hold_scale is False  # a network's depth has a scale error: estimated per frame
+
+
+class _BiasedOverlap(_DriftingSensor):
+    """Sensor depth whose prediction of each batch's overlap frame (the newest buffered one) reads 0.5 % short, the
+    rest of the batch true: a shape error of one view that a frame-to-frame scale chain compounds."""
+
+    def predict(self, frames, pairs=()):
+        b = self.inner.predict(frames, pairs)
+        if len(b.frames) > 2:
+            pf = b.frames[-2]
+            pf.pts_cam, pf.depth = pf.pts_cam * 0.995, pf.depth * 0.995
+        return b
+
+
+def test_the_scale_is_referred_to_the_anchor_and_does_not_chain(indoor_seq):
+    """anchor_scale = 0 takes each batch's scale from the overlap frame alone, so a 0.5 % error there compounds
+    frame after frame (at 1 % the room is lost by the fifth frame); referred to the anchor's first prediction
+    (anchor_scale = 1, the default) it does not move, and a half-and-half weight keeps it bounded (|log s| ->
+    0.005) instead of growing."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+
+    seq = BlendslamSequence(indoor_seq)
+    logs = {}
+    for w in (0.0, 0.5, 1.0):
+        cfg = MonoEMConfig(buffer_size=3, input_stride=1, map_every=1, scale="estimate", anchor_scale=w)
+        slam = MonoEMGS(cfg, seq.camera, _BiasedOverlap())
+        slam.initialize([seq[0], seq[1], seq[2]])
+        res = [slam.step(seq[i]) for i in range(3, 8)]
+        assert all(r.status in ("tracked", "relocalized") for r in res), [(r.status, r.stats) for r in res]
+        logs[w] = np.log([r.stats["scale"] for r in res])
+        if w > 0:
+            assert all("scale_anchor" in r.stats and abs(r.stats["scale_anchor"] - 1) < 2e-3 for r in res), res
+    assert logs[0.0][-1] > 0.022 and np.all(np.diff(logs[0.0]) > 0.004), logs  # compounds ~0.5 % a frame
+    assert np.all(np.abs(logs[1.0]) < 2e-3), logs
+    assert np.all(logs[0.5] < 0.0065) and logs[0.5][-1] > 0.004, logs  # bounded at ~0.5 %, not growing
+    with pytest.raises(Exception, match="anchor_scale"):
+        MonoEMConfig(anchor_scale=1.5)
+
+
+def test_strided_pointmap_normals_equal_the_full_maps_at_those_pixels():
+    """observe() computes normals only at the pixels it keeps: the same numbers as the full map's there."""
+    from slam_core.slam.points import pointmap_normals
+
+    rng = np.random.default_rng(0)
+    for H, W in ((48, 64), (7, 9), (8, 8)):
+        p = rng.normal(size=(H, W, 3))
+        p[..., 2] += 5
+        full = pointmap_normals(p)
+        assert np.allclose(np.linalg.norm(full[1:-1, 1:-1], axis=-1), 1)
+        assert np.all(np.sum(full * p, -1) <= 0)  # facing the camera
+        for s in (1, 2, 3, 4):
+            assert np.array_equal(pointmap_normals(p, s), full[s // 2::s, s // 2::s]), (H, W, s)

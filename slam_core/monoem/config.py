@@ -67,13 +67,15 @@ class MonoEMConfig(SLAMConfig):
     icp_iterations: tuple = (30, 20)
     min_fitness: float = 0.3       # coloured-ICP fitness below this: tracking lost
     submap_margin: float = 0.3
+    anchor_scale: float = 1.0      # weight (log space) of the scale against the anchor's first prediction vs the
+    #                                overlap frame's: 0 = chained frame to frame (the first version), 1 = the anchor
     scale: str = "auto"            # each frame's Sim(3) scale: estimate | hold (SE(3): the prior's scale as it is);
     #                                auto = hold with a metric prior (sensor depth), estimate otherwise
 
     POSITIVE: ClassVar[tuple] = ("buffer_size", "input_stride", "map_every", "points_per_gaussian", "point_stride",
                                  "em_knn", "em_subsample", "gate_chi2", "gate_normal_deg", "point_sigma_rel",
                                  "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel")
-    UNIT: ClassVar[tuple] = ("min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
+    UNIT: ClassVar[tuple] = ("anchor_scale", "min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
     CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold")}
 
     def __post_init__(self):

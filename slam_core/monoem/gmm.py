@@ -127,10 +127,14 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     ncos = np.einsum("ni,nki->nk", obs.normals, nrm[at])
     gate = (d2 < params.gate_chi2) & (ncos > np.cos(np.radians(params.gate_normal_deg)))
     score = -0.5 * d2 + params.w_normal * ncos
-    if obs.feats is not None and gm.features is not None:
+    if obs.feats is not None and gm.features is not None:  # feature similarity of the pairs that pass the gates
         F = gm.features.numpy()
         fo = np.asarray(obs.feats, np.float32)
-        fcos = np.stack([np.einsum("nd,nd->n", fo, F[nn[:, c]]) for c in range(k)], 1)  # one candidate at a time
+        pi, pc = np.nonzero(gate)
+        fcos = np.zeros(gate.shape, np.float32)
+        for a in range(0, len(pi), 16384):  # in chunks: [chunk, D] temporaries, not [pairs, D]
+            i, c = pi[a:a + 16384], pc[a:a + 16384]
+            fcos[i, c] = np.einsum("nd,nd->n", fo[i], F[nn[i, c]])
         score = score + params.w_feature * fcos
     score = np.where(gate, score, -np.inf)
     best = score.max(1)

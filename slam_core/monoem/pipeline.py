@@ -71,6 +71,7 @@ class MonoEMGS:
         self._cloud: list = []
         self.map: GaussianMap | None = None
         self.anchor = None
+        self.anchor_world = None  # the anchor's initial prediction in the world [H*W, 3] (the scale reference)
         self.buffer: KeyframeBuffer = KeyframeBuffer(cfg.buffer_size)  # the prior's past inputs, oldest first
         self.world_pts: dict[int, np.ndarray] = {}   # per buffered frame: its prediction in the world, [H, W, 3]
         self.poses: dict[int, np.ndarray] = {}
@@ -84,8 +85,10 @@ class MonoEMGS:
         self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
         return time.perf_counter()
 
-    def _obs(self, pred, frame):
-        feats = self.features(frame) if self.features is not None else None
+    def _obs(self, pred, frame, features: bool = True):
+        """Observation points of a prediction; features only where they are read (a frame the full method
+        fuses: tracking and the baselines' point clouds never read them)."""
+        feats = self.features(frame) if (features and self.features is not None) else None
         return observe(pred, frame.rgb, self.cfg.point_stride, self.cfg.min_conf, self.cfg.max_depth, feats)
 
     # ---------------------------------------------------------------- initialisation
@@ -101,6 +104,8 @@ class MonoEMGS:
             T = T.copy()
             self.poses[f.index] = T
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
+            if f is frames[0]:
+                self.anchor_world = np.where((p.conf.reshape(-1, 1) >= self.cfg.min_conf), self.world_pts[f.index], np.nan)
             obs_all.append(self._obs(p, f).transformed(T))
             self.buffer.push(f.index, f)
             out.append(FrameResult(f.index, T, FrameStatus.INIT, True))
@@ -125,6 +130,8 @@ class MonoEMGS:
         try:
             batch = self.prior.predict(batch_frames)
             pb, pc = batch.frames[-2], batch.frames[-1]  # (a lazy batch makes and checks them here)
+            use_anchor = self.mode != "naive" and not self.hold_scale and cfg.anchor_scale > 0
+            pa = batch.frames[0] if use_anchor else None
         except Exception as e:  # an empty / broken prediction: lost, never a crash
             return self._lost(frame, f"prior failed: {e}")
         t0 = self._tick("prior", t0)
@@ -138,12 +145,18 @@ class MonoEMGS:
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
         R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3], with_scale=not self.hold_scale)
+        s_overlap = s
+        s_anchor = self._anchor_scale(pa) if pa is not None else None
+        if s_anchor is not None:  # the scale referred to the fixed anchor too, so errors do not chain
+            s = float(np.exp(cfg.anchor_scale * np.log(s_anchor) + (1 - cfg.anchor_scale) * np.log(s_overlap)))
+            R, t, _ = _robust_sim3(s * src[ok][::3], Wb[ok][::3], with_scale=False)
         S_w_b = sim3(R, t, s)
         T_b_c = (inverse_general(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
             else inverse_general(self.poses[last.index]) @ self._const_velocity()
         S_w_c = S_w_b @ T_b_c  # scale s included: this batch's geometry in world units
         t0 = self._tick("coarse_align", t0)
-        obs_c = self._obs(pc, frame)
+        fuse = (self.n_frames % cfg.map_every) == 0
+        obs_c = self._obs(pc, frame, features=fuse and self.mode == "full")
         t0 = self._tick("observe", t0)
         if len(obs_c) < 50:
             return self._lost(frame, "empty prediction after filtering")
@@ -178,8 +191,9 @@ class MonoEMGS:
         world.z = obs_c.z * scale
         self.poses[frame.index] = T
         self.world_pts[frame.index] = transform_points(S_final, pc.pts_cam.reshape(-1, 3))
-        fuse = (self.n_frames % cfg.map_every) == 0
         stats = {"scale": scale}
+        if s_anchor is not None:
+            stats.update(scale_overlap=s_overlap, scale_anchor=s_anchor)
         if fuse and self.mode == "icp-append":
             self._cloud.append(world)
         elif fuse:
@@ -203,7 +217,7 @@ class MonoEMGS:
         self.poses[frame.index] = T
         fuse = (self.n_frames % self.cfg.map_every) == 0
         if fuse:
-            self._cloud.append(self._obs(pc, frame).transformed(pc.T_anchor_cam))
+            self._cloud.append(self._obs(pc, frame, features=False).transformed(pc.T_anchor_cam))
         self._push(frame)
         self.world_pts[frame.index] = transform_points(T, pc.pts_cam.reshape(-1, 3))
         res = FrameResult(frame.index, T, FrameStatus.PRIOR_POSE, fuse)
@@ -243,6 +257,19 @@ class MonoEMGS:
             self.buffer.replace_newest(frame.index, frame)
         for i in [i for i in self.world_pts if i not in self.buffer]:
             del self.world_pts[i]
+
+    def _anchor_scale(self, pa) -> float | None:
+        """The scale that takes this batch's prediction of the anchor onto the anchor's initial one (the
+        same pixels, both in the anchor's camera): the batch's scale against a fixed reference, not
+        against the last frame's, whose own scale came the same way (a random walk). None when too
+        few pixels are confident in both."""
+        if self.anchor_world is None:
+            return None
+        src = pa.pts_cam.reshape(-1, 3)
+        ok = (pa.conf.ravel() >= self.cfg.min_conf) & np.isfinite(self.anchor_world).all(1) & (src[:, 2] > 0)
+        if ok.sum() < 100:
+            return None
+        return _robust_sim3(src[ok][::3], self.anchor_world[ok][::3])[2]
 
     def _const_velocity(self) -> np.ndarray:
         """The next pose if the camera repeats its last motion (rigid: see ``poses.constant_velocity``)."""

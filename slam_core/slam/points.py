@@ -31,12 +31,21 @@ class Observation:
                            f(self.feats), f(self.z))
 
 
-def pointmap_normals(pts: np.ndarray) -> np.ndarray:
-    """Normals of a pointmap [H, W, 3] from central differences, oriented towards the camera."""
-    dx = np.zeros_like(pts)
-    dy = np.zeros_like(pts)
-    dx[:, 1:-1] = pts[:, 2:] - pts[:, :-2]
-    dy[1:-1] = pts[2:] - pts[:-2]
+def pointmap_normals(pts: np.ndarray, stride: int = 1) -> np.ndarray:
+    """Normals of a pointmap [H, W, 3] from central differences, oriented towards the camera; with ``stride``
+    only at the pixels (s//2 + s*i, s//2 + s*j) -> [ceil((H - s//2) / s), ..., 3], the same values as the full
+    map's there."""
+    s = max(1, stride)
+    H, W = pts.shape[:2]
+    rows, cols = np.arange(s // 2, H, s), np.arange(s // 2, W, s)
+    pts_s = pts[np.ix_(rows, cols)]
+    dx = np.zeros_like(pts_s)
+    dy = np.zeros_like(pts_s)
+    ci = (cols >= 1) & (cols <= W - 2)  # central differences exist inside the image
+    ri = (rows >= 1) & (rows <= H - 2)
+    dx[:, ci] = pts[rows][:, cols[ci] + 1] - pts[rows][:, cols[ci] - 1]
+    dy[ri] = pts[rows[ri] + 1][:, cols] - pts[rows[ri] - 1][:, cols]
+    pts = pts_s
     n = np.cross(dx, dy)
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     n = n / np.maximum(norm, 1e-12)
@@ -48,10 +57,10 @@ def pointmap_normals(pts: np.ndarray) -> np.ndarray:
 
 def observe(pred, rgb: np.ndarray, stride: int, min_conf: float, max_depth: float = 0.0, features=None) -> Observation:
     """Observation points of one predicted frame (``pred``: a PriorFrame)."""
-    n = pointmap_normals(pred.pts_cam.astype(np.float64))
     s = max(1, stride)
+    n = pointmap_normals(pred.pts_cam.astype(np.float64), s)
     sl = (slice(s // 2, None, s), slice(s // 2, None, s))
-    P, N, C, Q = pred.pts_cam[sl].reshape(-1, 3), n[sl].reshape(-1, 3), rgb[sl].reshape(-1, 3), pred.conf[sl].ravel()
+    P, N, C, Q = pred.pts_cam[sl].reshape(-1, 3), n.reshape(-1, 3), rgb[sl].reshape(-1, 3), pred.conf[sl].ravel()
     h, w = pred.depth.shape
     v, u = np.mgrid[s // 2:h:s, s // 2:w:s]
     uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
