@@ -93,11 +93,14 @@ PROFILES = {
 
 def _smooth_field(rng, h, w, n=4, periods=(0.3, 1.5)):
     """Zero-mean field in about [-1, 1] from ``n`` random low-frequency cosines (``periods`` across)."""
-    y, x = np.mgrid[0:h, 0:w]
+    x, y = np.arange(w), np.arange(h)
     f = np.zeros((h, w))
-    for _ in range(n):
+    for _ in range(n):  # cos(a(x) + b(y)) = cos a cos b - sin a sin b: two outer products, no [h, w] cosine
         kx, ky = rng.uniform(*periods) / w, rng.uniform(*periods) / h
-        f += np.cos(2 * np.pi * (kx * x * rng.choice([-1, 1]) + ky * y) + rng.uniform(0, 2 * np.pi))
+        a = 2 * np.pi * kx * x * rng.choice([-1, 1])
+        b = 2 * np.pi * ky * y + rng.uniform(0, 2 * np.pi)
+        f += np.outer(np.cos(b), np.cos(a))
+        f -= np.outer(np.sin(b), np.sin(a))
     return f / n
 
 
