@@ -71,7 +71,7 @@ class MonoEMGS:
         self._cloud: list = []
         self.map: GaussianMap | None = None
         self.anchor = None
-        self.anchor_depth = None  # the anchor's initial predicted depth [H*W] (the scale reference)
+        self.anchor_world = None  # the anchor's initial prediction in the world [H*W, 3] (the scale reference)
         self.buffer: KeyframeBuffer = KeyframeBuffer(cfg.buffer_size)  # the prior's past inputs, oldest first
         self.world_pts: dict[int, np.ndarray] = {}   # per buffered frame: its prediction in the world, [H, W, 3]
         self.poses: dict[int, np.ndarray] = {}
@@ -104,8 +104,8 @@ class MonoEMGS:
             T = T.copy()
             self.poses[f.index] = T
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
-            if f is frames[0]:  # the anchor's depth where confident, 0 elsewhere (the world is its camera frame)
-                self.anchor_depth = np.where(p.conf.ravel() >= self.cfg.min_conf, p.depth.ravel().astype(np.float64), 0.0)
+            if f is frames[0]:  # the anchor's prediction in the world where confident (the scale reference)
+                self.anchor_world = np.where((p.conf.reshape(-1, 1) >= self.cfg.min_conf), self.world_pts[f.index], np.nan)
             obs_all.append(self._obs(p, f).transformed(T))
             self.buffer.push(f.index, f)
             out.append(FrameResult(f.index, T, FrameStatus.INIT, True))
@@ -266,18 +266,17 @@ class MonoEMGS:
             del self.world_pts[i]
 
     def _anchor_scale(self, pa) -> float | None:
-        """The scale that takes this batch's prediction of the anchor onto the anchor's initial one: the
-        batch's scale against a fixed reference, not against the last frame's, whose own scale came the
-        same way (a random walk). Both are the same pixels in the same camera (the anchor's, the batch's
-        reference), so it is the median ratio of their depths (in log space; robust to flying pixels and
-        to the two predictions' different shape errors). None when too few pixels are confident in both."""
-        if self.anchor_depth is None:
+        """The scale that takes this batch's prediction of the anchor onto the anchor's initial one (the
+        same pixels, both in the anchor's camera; a robust Sim(3) as for the overlap frame): the batch's
+        scale against a fixed reference, not against the last frame's, whose own scale came the same way
+        (a random walk). None when too few pixels are confident in both."""
+        if self.anchor_world is None:
             return None
-        z = pa.depth.ravel().astype(np.float64)
-        ok = (pa.conf.ravel() >= self.cfg.min_conf) & (self.anchor_depth > 0) & (z > 0)
+        src = pa.pts_cam.reshape(-1, 3)
+        ok = (pa.conf.ravel() >= self.cfg.min_conf) & np.isfinite(self.anchor_world).all(1) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return None
-        return float(np.exp(np.median(np.log(self.anchor_depth[ok][::3]) - np.log(z[ok][::3]))))
+        return _robust_sim3(src[ok][::3], self.anchor_world[ok][::3])[2]
 
     def _const_velocity(self) -> np.ndarray:
         """The next pose if the camera repeats its last motion (rigid: see ``poses.constant_velocity``)."""
