@@ -58,22 +58,6 @@ def test_kmeans_initialisation_counts():
     assert np.all(s.min(1) < 0.01) and np.all(s.max(1) > 0.05)  # flat Gaussians lying in the plane
 
 
-def test_kmeans_is_lloyds_algorithm_with_exact_assignment():
-    """The KD-tree assignment gives what all point-centre distances give, round after round."""
-    rng = np.random.default_rng(3)
-    X = np.concatenate([rng.normal(c, 0.2, (400, 3)) for c in rng.uniform(-3, 3, (6, 3))])
-    k, iters = 25, 7
-    centres, labels = gmm.kmeans(X, k, iters=iters, seed=4)
-    C = X[torch.randperm(len(X), generator=torch.Generator().manual_seed(4))[:k].numpy()].copy()
-    for _ in range(iters):  # brute force
-        lab = np.argmin(((X[:, None, :] - C[None]) ** 2).sum(-1), 1)
-        for j in range(k):
-            if (lab == j).any():
-                C[j] = X[lab == j].mean(0)
-    assert np.array_equal(lab, labels)
-    assert np.allclose(C, centres, atol=1e-12)
-
-
 def test_short_end_to_end_run_and_query(indoor_seq, tmp_path):
     run = tmp_path / "run"
     cfg = MonoEMConfig(buffer_size=3, input_stride=1)

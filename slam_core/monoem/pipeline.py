@@ -147,7 +147,7 @@ class MonoEMGS:
         s_anchor = self._anchor_scale(pa) if pa is not None else None
         s_overlap = None
         if s_anchor is not None and cfg.anchor_scale >= 1:  # the scale from the fixed anchor: errors do not chain
-            s = s_anchor
+            s = float(np.exp(cfg.anchor_scale * np.log(s_anchor)))  # (the blend's arithmetic at weight 1)
             R, t, _ = _robust_sim3(s * src[ok][::3], Wb[ok][::3], with_scale=False)
         else:
             R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3], with_scale=not self.hold_scale)

@@ -93,14 +93,11 @@ PROFILES = {
 
 def _smooth_field(rng, h, w, n=4, periods=(0.3, 1.5)):
     """Zero-mean field in about [-1, 1] from ``n`` random low-frequency cosines (``periods`` across)."""
-    x, y = np.arange(w), np.arange(h)
+    y, x = np.mgrid[0:h, 0:w]
     f = np.zeros((h, w))
-    for _ in range(n):  # cos(a(x) + b(y)) = cos a cos b - sin a sin b: two outer products, no [h, w] cosine
+    for _ in range(n):
         kx, ky = rng.uniform(*periods) / w, rng.uniform(*periods) / h
-        a = 2 * np.pi * kx * x * rng.choice([-1, 1])
-        b = 2 * np.pi * ky * y + rng.uniform(0, 2 * np.pi)
-        f += np.outer(np.cos(b), np.cos(a))
-        f -= np.outer(np.sin(b), np.sin(a))
+        f += np.cos(2 * np.pi * (kx * x * rng.choice([-1, 1]) + ky * y) + rng.uniform(0, 2 * np.pi))
     return f / n
 
 
