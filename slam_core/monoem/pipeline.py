@@ -105,7 +105,7 @@ class MonoEMGS:
             self.poses[f.index] = T
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             if f is frames[0]:  # the anchor's prediction in the world where confident (the scale reference)
-                self.anchor_world = np.where((p.conf.reshape(-1, 1) >= self.cfg.min_conf), self.world_pts[f.index], np.nan)
+                self.anchor_world = np.where(p.conf.reshape(-1, 1) >= self.cfg.min_conf, self.world_pts[f.index], np.nan)
             obs_all.append(self._obs(p, f).transformed(T))
             self.buffer.push(f.index, f)
             out.append(FrameResult(f.index, T, FrameStatus.INIT, True))
@@ -144,17 +144,16 @@ class MonoEMGS:
         ok = (pb.conf.ravel() >= cfg.min_conf) & np.isfinite(Wb).all(1) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
+        src_k, dst_k = src[ok][::3], Wb[ok][::3]
         s_anchor = self._anchor_scale(pa) if pa is not None else None
-        s_overlap = None
-        if s_anchor is not None and cfg.anchor_scale >= 1:  # the scale from the fixed anchor: errors do not chain
-            s = float(np.exp(cfg.anchor_scale * np.log(s_anchor)))  # (the blend's arithmetic at weight 1)
-            R, t, _ = _robust_sim3(s * src[ok][::3], Wb[ok][::3], with_scale=False)
-        else:
-            R, t, s = _robust_sim3(src[ok][::3], Wb[ok][::3], with_scale=not self.hold_scale)
-            s_overlap = s
-            if s_anchor is not None:  # a blend of the two in log space, then the pose refitted with it held
-                s = float(np.exp(cfg.anchor_scale * np.log(s_anchor) + (1 - cfg.anchor_scale) * np.log(s_overlap)))
-                R, t, _ = _robust_sim3(s * src[ok][::3], Wb[ok][::3], with_scale=False)
+        s_overlap = None  # the overlap frame's own scale: not needed when the anchor's alone decides
+        if s_anchor is None or cfg.anchor_scale < 1:
+            R, t, s_overlap = _robust_sim3(src_k, dst_k, with_scale=not self.hold_scale)
+            s = s_overlap
+        if s_anchor is not None:  # referred to the fixed anchor (errors do not chain): the scale held, the pose refitted
+            s = float(np.exp(cfg.anchor_scale * np.log(s_anchor) + (0.0 if s_overlap is None else
+                                                                   (1 - cfg.anchor_scale) * np.log(s_overlap))))
+            R, t, _ = _robust_sim3(s * src_k, dst_k, with_scale=False)
         S_w_b = sim3(R, t, s)
         T_b_c = (inverse_general(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
             else inverse_general(self.poses[last.index]) @ self._const_velocity()
@@ -199,8 +198,8 @@ class MonoEMGS:
         stats = {"scale": scale}
         if s_anchor is not None:
             stats["scale_anchor"] = s_anchor
-        if s_overlap is not None and s_anchor is not None:
-            stats["scale_overlap"] = s_overlap
+            if s_overlap is not None:
+                stats["scale_overlap"] = s_overlap
         if fuse and self.mode == "icp-append":
             self._cloud.append(world)
         elif fuse:

@@ -47,7 +47,8 @@ def check_frame(f: PriorFrame) -> PriorFrame:
 
 class LazyFrames(Sequence):
     """A batch's predictions made (and checked) on first access: a prior whose frames are independent (the
-    simulated one) computes only those a system reads - MonoEM-GS reads the last two of its six."""
+    simulated one) computes only those a system reads - MonoEM-GS reads three of its six (the anchor and
+    the last two)."""
 
     def __init__(self, n: int, make):
         self._n, self._make, self._done = n, make, {}
