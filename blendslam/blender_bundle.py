@@ -91,7 +91,7 @@ def _resolve_data(run: Path, data, cfg: dict):
 
 
 def _alignment(run: Path, seq, stamps: np.ndarray, T_est: np.ndarray) -> tuple[np.ndarray, str]:
-    """Sim(3) estimate -> ground-truth world from metrics.json, else fitted to the matched positions."""
+    """Sim(3) estimate -> ground-truth world from metrics.json, else fitted as eval fits it (align_to_groundtruth)."""
     M = np.eye(4)
     mp = run / "metrics.json"
     al = None
@@ -106,15 +106,13 @@ def _alignment(run: Path, seq, stamps: np.ndarray, T_est: np.ndarray) -> tuple[n
     if al:
         kind = f"{al.get('kind', 'sim3')} (metrics.json)"
     else:
-        from slam_core.geometry.lie import umeyama
-        from slam_core.metrics.trajectory import match_timestamps
+        from slam_core.metrics.evaluate import align_to_groundtruth
+        from slam_core.metrics.trajectory import EvaluationError
 
-        t_gt, T_gt = seq.timestamps(), seq.groundtruth_poses()
-        ig, ie = match_timestamps(t_gt, stamps, max_dt=0.5 * float(np.median(np.diff(t_gt))) if len(t_gt) > 1 else 0.01)
-        ok = np.isfinite(T_gt[ig]).all((1, 2))
-        if ok.sum() < 3:
+        try:  # the fit eval reports
+            R, t, s, *_ = align_to_groundtruth(seq.timestamps(), seq.groundtruth_poses(), stamps, T_est, "sim3")
+        except EvaluationError:
             return M, "none (fewer than 3 ground-truth poses matched)"
-        R, t, s = umeyama(T_est[ie[ok], :3, 3], T_gt[ig[ok], :3, 3], with_scale=True)
         kind = "sim3 (fitted)"
     M[:3, :3], M[:3, 3] = s * R, t
     return M, kind

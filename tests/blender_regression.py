@@ -159,11 +159,13 @@ def compare(measured: dict, baseline: dict, systems=None) -> list[str]:
 
 def sequence_for(py: str, cfg: dict, system: str, work: Path) -> Path:
     """The generated sequence a system runs on: ``cfg["kinds"][system]`` (indoor for MonoEM-GS,
-    outdoor for S3PO-GS), else ``cfg["kind"]``; made once per kind in ``work``."""
+    outdoor for S3PO-GS), else ``cfg["kind"]``; made once per kind in ``work``, its length and surface
+    density per kind where ``frames_by_kind`` / ``surface_density_by_kind`` name it (the indoor path
+    must outrun its own error: a 10-frame, 15 cm walk leaves the Sim(3) scale to noise)."""
     kind = cfg.get("kinds", {}).get(system, cfg["kind"])
     seq = work / ("seq" if kind == cfg["kind"] else f"seq-{kind}")
     if not (seq / "meta.json").is_file():
-        blendslam(py, "generate", kind, "--frames", cfg["frames"], "--resolution", cfg["resolution"],
+        blendslam(py, "generate", kind, "--frames", cfg.get("frames_by_kind", {}).get(kind, cfg["frames"]), "--resolution", cfg["resolution"],
                   "--samples", cfg["samples"], "--no-denoise", "--seed", cfg["seed"],
                   "--surface-density", cfg.get("surface_density_by_kind", {}).get(kind, cfg["surface_density"]),
                   "--quiet", "--out", seq)

@@ -6,7 +6,7 @@ import pytest
 from synth.config import GenerateConfig, GenerateError, parse_resolution
 from synth.indoor import MANDATORY, build_room
 from synth.outdoor import build_street
-from synth.trajectory import TrajectoryError, check_clearance, make_trajectory
+from synth.trajectory import check_clearance, make_trajectory
 
 FURNITURE = {"door", "table", "chair", "sofa", "bed", "shelf", "cabinet", "lamp", "plant", "monitor", "rug", "picture"}
 

@@ -77,3 +77,57 @@ def test_camera_resize_and_crop_keep_pixel_centres():
         PinholeCamera(64, 48, -1.0, 1.0, 31.5, 23.5)
     with pytest.raises(FormatError, match="outside"):
         PinholeCamera(64, 48, 50.0, 50.0, 100.0, 23.5)
+
+
+def _angle_deg(A, B):
+    return float(np.degrees(np.arccos(np.clip((np.trace(A.T @ B) - 1) / 2, -1, 1))))
+
+
+def _poses_and_estimate(P, R_true, s_true, t_true, rng, pos_noise, rot_noise):
+    """Ground-truth poses at P (each looking a random way) and an estimate in another frame,
+    x_gt = s R x_est + t, with noise on the estimate's positions and orientations."""
+    def rotation_from_axis_angle(w):
+        return so3_exp(torch.as_tensor(w, dtype=torch.float64)).numpy()
+
+    n = len(P)
+    G = np.tile(np.eye(4), (n, 1, 1))
+    G[:, :3, 3] = P
+    G[:, :3, :3] = [rotation_from_axis_angle(rng.normal(size=3)) for _ in range(n)]
+    E = np.tile(np.eye(4), (n, 1, 1))
+    E[:, :3, 3] = ((P + rng.normal(scale=pos_noise, size=P.shape)) - t_true) @ R_true / s_true
+    E[:, :3, :3] = [R_true.T @ rotation_from_axis_angle(rng.normal(scale=rot_noise, size=3)) @ g for g in G[:, :3, :3]]
+    return G, E
+
+
+def test_umeyama_poses_pins_the_rotation_about_a_straight_path():
+    """Ten poses on a 25 cm line with 1.4 cm of position noise: the positions leave the turn about the
+    line to noise (Umeyama tens of degrees off), the orientations pin it; on a well-spread path the
+    answer is Umeyama's."""
+    from slam_core.geometry.lie import umeyama_poses
+
+    rng = np.random.default_rng(0)
+    R_true = so3_exp(torch.tensor([0.4, 1.0, -0.3], dtype=torch.float64)).numpy()
+    s_true, t_true = 1.7, np.array([0.5, -1.0, 2.0])
+    line = np.stack([np.linspace(0, 0.25, 10), np.zeros(10), np.zeros(10)], 1)
+    G, E = _poses_and_estimate(line, R_true, s_true, t_true, rng, 0.014, np.radians(0.5))
+    R0, _, _ = umeyama(E[:, :3, 3], G[:, :3, 3], True)
+    R, t, s, info = umeyama_poses(E, G, True)
+    assert _angle_deg(R0, R_true) > 10  # what positions alone give here
+    assert _angle_deg(R, R_true) < 1.0 and abs(s / s_true - 1) < 0.2
+    assert info["spread"][1] < info["residual"] and info["rotation_change_deg"] > 10
+    # a well-spread path (1 m, 1 cm noise): the positions decide, the orientations barely move it
+    cloud = rng.normal(size=(50, 3))
+    G, E = _poses_and_estimate(cloud, R_true, s_true, t_true, rng, 0.01, np.radians(2.0))
+    R0, t0, s0 = umeyama(E[:, :3, 3], G[:, :3, 3], True)
+    R, t, s, info = umeyama_poses(E, G, True)
+    assert info["rotation_change_deg"] < 0.1 and abs(s - s0) < 1e-3 * s0
+    np.testing.assert_allclose(t, t0, atol=1e-3)
+    # exact poses: the exact transform, with or without scale
+    G, E = _poses_and_estimate(line, R_true, 1.0, t_true, rng, 0.0, 0.0)
+    for with_scale in (False, True):
+        R, t, s, _ = umeyama_poses(E, G, with_scale)
+        np.testing.assert_allclose(R, R_true, atol=1e-8)
+        np.testing.assert_allclose(t, t_true, atol=1e-8)
+        assert abs(s - 1) < 1e-8
+    with pytest.raises(ValueError):
+        umeyama_poses(E[:, :3], G[:, :3], True)

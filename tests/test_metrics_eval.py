@@ -182,3 +182,38 @@ def test_blendslam_eval_on_a_synthetic_run(indoor_seq, tmp_path):
     unflagged.save_ply(run / "map.ply")
     counted = evaluate_run(run, BlendslamSequence(indoor_seq), plots=False)
     assert counted["sky_gaussians"] == 0 and counted["accuracy_m"] > 10 * max(res["accuracy_m"], 1e-3)
+
+
+def test_the_map_is_aligned_with_the_orientations_where_a_straight_path_leaves_its_roll_free(indoor_seq, tmp_path):
+    """An 8-frame, nearly straight path whose estimated positions carry 1 cm of noise (more than the
+    path's spread off its line) and whose map is the true surface: aligned by positions alone the map
+    turns about the path by whatever the noise says; the orientations pin that turn, and the map
+    lands on the surface. The ATE stays the standard, positions-only one."""
+    import slam_core.geometry.lie as lie
+    from slam_core.metrics.evaluate import evaluate_run
+
+    seq = BlendslamSequence(indoor_seq)
+    T = seq.groundtruth_poses()
+    rng = np.random.default_rng(3)
+    T_est = T.copy()
+    T_est[:, :3, 3] += rng.normal(scale=0.01, size=(len(T), 3))
+    run = tmp_path / "run"
+    run.mkdir()
+    write_tum(run / "trajectory.txt", seq.timestamps(), T_est)
+    sp = seq.scene_points()[::40]
+    P = np.stack([sp["x"], sp["y"], sp["z"]], 1).astype(np.float64)
+    GaussianMap.create(torch.tensor(P, dtype=torch.float32), scales=torch.full((len(P), 3), 1e-5)).save_ply(run / "map.ply")
+    mark(run, "run", "complete")
+    res = evaluate_run(run, seq, align="se3", plots=False, max_render_frames=0)  # (sim3: a scale from 8 noisy positions)
+    al = res["alignment"]
+    assert al["rotation"] == "positions + orientations" and al["spread"][1] < al["residual"]
+    assert res["accuracy_m"] < 0.02 and res["precision_5cm"] > 0.95
+    R0, t0, _ = lie.umeyama(T_est[:, :3, 3], T[:, :3, 3], False)  # what positions alone would have done
+    P0 = P @ R0.T + t0
+    off = np.linalg.norm(P0 - P, axis=1)
+    assert np.median(off) > 5 * res["accuracy_m"] and al["rotation_change_deg"] > 1.0
+    from slam_core.metrics.trajectory import evaluate_trajectory
+
+    m = evaluate_trajectory(seq.timestamps(), T, seq.timestamps(), T_est, align="se3", max_dt=0.01)
+    assert res["ate_rmse_m"] == pytest.approx(m.ate_rmse_m)
+    assert res["ate_rmse_m"] == pytest.approx(np.sqrt(np.mean(np.sum((T_est[:, :3, 3] @ R0.T + t0 - T[:, :3, 3]) ** 2, 1))))

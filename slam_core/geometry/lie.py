@@ -69,3 +69,52 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndar
     s = float(np.trace(np.diag(D) @ S) / var_s) if with_scale else 1.0
     t = mu_d - s * R @ mu_s
     return R, t, s
+
+
+
+def _polar_rotation(H: np.ndarray) -> np.ndarray:
+    """The rotation R maximising tr(R^T H)."""
+    U, _, Vt = np.linalg.svd(H)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    return U @ S @ Vt
+
+
+def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Rotation angles (rad) between [N, 3, 3] stacks A and B."""
+    return np.arccos(np.clip((np.einsum("nij,nij->n", A, B) - 1) / 2, -1.0, 1.0))
+
+
+def umeyama_poses(T_src: np.ndarray, T_dst: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """(s, R, t) taking poses ``T_src`` [N, 4, 4] onto ``T_dst`` (x_dst ~ s R x_src + t, R_dst ~ R R_src),
+    the rotation fitted to the positions and the orientations together. Positions alone (Umeyama)
+    leave the rotation to noise where the path does not spread beyond its error: a nearly straight
+    path pins neither the turn about itself nor, when short, its own direction well, and either turns
+    a whole map about the path. The rotation maximises ``tr(R^T (s C + lam M))``, C the positions'
+    cross-covariance (Umeyama's), M the mean of ``R_dst_i R_src_i^T``, each term weighted by its own
+    scatter (maximum likelihood for independent errors): ``lam = eps^2 / (2 theta^2)``, eps the rms
+    residual of the positions-only fit (destination units), theta that of the orientations-only fit
+    (radians). The scale is refitted for that rotation, the translation follows. Returns R, t, s and a
+    record: ``spread`` (the destination path's singular spreads), ``residual`` (eps),
+    ``orientation_residual_deg`` (theta), ``rotation_change_deg`` (the angle from Umeyama's rotation)."""
+    T_src, T_dst = np.asarray(T_src, np.float64), np.asarray(T_dst, np.float64)
+    if T_src.shape != T_dst.shape or T_src.ndim != 3 or T_src.shape[1:] != (4, 4):
+        raise ValueError("umeyama_poses needs two [N, 4, 4] pose arrays of one length")
+    ps, pd = T_src[:, :3, 3], T_dst[:, :3, 3]
+    Rs, Rd = T_src[:, :3, :3], T_dst[:, :3, :3]
+    R0, t0, s0 = umeyama(ps, pd, with_scale)
+    eps2 = float(np.mean(np.sum((pd - (s0 * ps @ R0.T + t0)) ** 2, axis=1)))
+    M = np.einsum("nij,nkj->ik", Rd, Rs) / len(ps)
+    theta2 = float(np.mean(_angles(Rd, _polar_rotation(M) @ Rs) ** 2))
+    xs, xd = ps - ps.mean(0), pd - pd.mean(0)
+    C = xd.T @ xs / len(ps)
+    lam = eps2 / (2 * max(theta2, 1e-12))
+    R = _polar_rotation(s0 * C + lam * M)
+    var_s = float((xs**2).sum() / len(ps))
+    s = max(float(np.trace(R.T @ C) / var_s), 1e-12) if with_scale else 1.0
+    t = pd.mean(0) - s * R @ ps.mean(0)
+    info = {"spread": (np.linalg.svd(xd, compute_uv=False) / np.sqrt(len(pd))).tolist(),
+            "residual": float(np.sqrt(eps2)), "orientation_residual_deg": float(np.degrees(np.sqrt(theta2))),
+            "rotation_change_deg": float(np.degrees(_angles(R0[None], R[None])[0]))}
+    return R, t, s, info

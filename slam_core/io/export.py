@@ -131,7 +131,7 @@ def _run_source(run: Path, data, align: str, every: int, max_points: int) -> Exp
     if align != "none":
         if not seq.has_groundtruth:
             raise ExportError(f"{data}: --align {align} needs the sequence's ground truth, and it has none")
-        R, t, s, ig, _ = align_to_groundtruth(t_seq, seq.groundtruth_poses(), t_est, T_est, align)
+        R, t, s, ig, _, _ = align_to_groundtruth(t_seq, seq.groundtruth_poses(), t_est, T_est, align)
         notes.append(f"estimate {align}-aligned to the ground truth on {len(ig)} poses (scale {s:.4f})")
     S = np.eye(4)
     S[:3, :3], S[:3, 3] = s * R, t

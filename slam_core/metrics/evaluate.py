@@ -92,20 +92,23 @@ def frame_match_dt(t_gt: np.ndarray) -> float:
 
 def align_to_groundtruth(t_gt, T_gt, t_est, T_est, align: str):
     """The transform taking an estimate (and its map) into the ground-truth world, x_gt = s R x + t
-    (Umeyama on the matched positions; ``align`` none / se3 / sim3), and the matched indices
-    (ig into the ground truth, ie into the estimate; frames without ground truth left out)."""
-    from slam_core.geometry.lie import umeyama
+    (``align`` none / se3 / sim3), the matched indices (ig into the ground truth, ie into the estimate;
+    frames without ground truth left out) and a record of the fit. Umeyama on the matched positions,
+    with the orientations fixing what the positions leave free (``umeyama_poses``: the rotation about a
+    nearly straight path, which positions alone leave to noise and which turns the whole map about it);
+    on a well-spread path the same as the ATE's alignment to a fraction of its residual."""
+    from slam_core.geometry.lie import umeyama_poses
     from slam_core.metrics.trajectory import match_timestamps
 
     ig, ie = match_timestamps(t_gt, t_est, max_dt=frame_match_dt(t_gt))
-    ok = np.isfinite(T_gt[ig]).all((1, 2))
+    ok = np.isfinite(T_gt[ig]).all((1, 2)) & np.isfinite(T_est[ie]).all((1, 2))
     ig, ie = ig[ok], ie[ok]
     if align == "none":
-        return np.eye(3), np.zeros(3), 1.0, ig, ie
+        return np.eye(3), np.zeros(3), 1.0, ig, ie, {}
     if len(ig) < 3:
         raise EvaluationError(f"{align} alignment needs 3 or more poses with ground truth, found {len(ig)}")
-    R, t, s = umeyama(T_est[ie, :3, 3], T_gt[ig, :3, 3], with_scale=align == "sim3")
-    return R, t, s, ig, ie
+    R, t, s, info = umeyama_poses(T_est[ie], T_gt[ig], with_scale=align == "sim3")
+    return R, t, s, ig, ie, info
 
 
 def check_run_sequence(run: Path, seq) -> None:
@@ -156,8 +159,9 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
                             names=(f"{getattr(seq, 'root', 'the sequence')} (ground truth)", str(traj_p)))
     res = m.summary()
     # the same alignment (estimate -> ground-truth world) moves the map
-    R, t, s, ig, ie = align_to_groundtruth(t_gt, T_gt, t_est, T_est, align)
-    res["alignment"] = {"kind": align, "R": np.asarray(R).tolist(), "t": np.asarray(t).tolist(), "s": float(s)}
+    R, t, s, ig, ie, fit = align_to_groundtruth(t_gt, T_gt, t_est, T_est, align)
+    res["alignment"] = {"kind": align, "R": np.asarray(R).tolist(), "t": np.asarray(t).tolist(), "s": float(s),
+                        "rotation": "positions + orientations", **fit}
     frame_of_est = dict(zip(ie.tolist(), ig.tolist()))
     kf_p = run / "keyframes.txt"
     keyframes = set(read_keyframes(kf_p, len(t_est))) if kf_p.is_file() else set()

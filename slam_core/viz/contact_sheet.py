@@ -62,7 +62,7 @@ def write_contact_sheet(seq: Sequence, out, n_frames: int = 4) -> Path:
         row = np.concatenate([np.pad(t, ((2, 2), (2, 2), (0, 0)), constant_values=255) for t in tiles], 1)
         rows.append(row)
     sheet = np.concatenate(rows, 0)
-    h, w = seq.camera.height + 4, seq.camera.width + 4
+    w = seq.camera.width + 4  # one tile with its padding
     scale = max(1, int(np.ceil(480 / sheet.shape[1])))
     if scale > 1:
         sheet = np.repeat(np.repeat(sheet, scale, 0), scale, 1)
