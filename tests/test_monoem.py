@@ -233,3 +233,33 @@ def test_strided_pointmap_normals_equal_the_full_maps_at_those_pixels():
         assert np.all(np.sum(full * p, -1) <= 0)  # facing the camera
         for s in (1, 2, 3, 4):
             assert np.array_equal(pointmap_normals(p, s), full[s // 2::s, s // 2::s]), (H, W, s)
+
+
+def test_the_initial_frames_are_registered_not_taken_from_the_prior(indoor_seq):
+    """The prior's relative poses of the initial batch carry noise (here 2 deg and 5 cm per frame, the mast3r
+    profile's, on clean depth); init_register (the default) corrects each initial frame by point-to-plane ICP against
+    the ones placed before it, so the first map and the trajectory's start hold the true relative poses, and
+    without it they keep the prior's errors."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors.simulated import NoiseProfile, SimulatedPrior
+
+    seq = BlendslamSequence(indoor_seq)
+    frames = [seq[0], seq[2], seq[4], seq[6]]
+    G = seq.groundtruth_poses()
+    rel = [np.linalg.inv(G[0]) @ G[f.index] for f in frames]
+    errs = {}
+    for reg in (False, True):
+        prior = SimulatedPrior("clean", seed=1)
+        prior.p = NoiseProfile(pose_rot_deg=2.0, pose_trans=0.05)
+        slam = MonoEMGS(MonoEMConfig(buffer_size=3, init_register=reg), seq.camera, prior)
+        out = slam.initialize(frames)
+        t_err = [np.linalg.norm(r.T_world_cam[:3, 3] - g[:3, 3]) for r, g in zip(out, rel)]
+        r_err = [np.degrees(np.arccos(np.clip((np.trace(r.T_world_cam[:3, :3].T @ g[:3, :3]) - 1) / 2, -1, 1)))
+                 for r, g in zip(out, rel)]
+        errs[reg] = (max(t_err), max(r_err))
+        assert t_err[0] == 0 and r_err[0] < 1e-4  # the anchor is the world (float32 poses)
+        if reg:
+            assert all(np.isfinite(r.fitness) and r.fitness >= 0.3 for r in out[1:]), [r.fitness for r in out]
+    assert errs[False][0] > 0.03 and errs[False][1] > 1.0, errs  # the prior's noise, kept
+    assert errs[True][0] < 0.01 and errs[True][1] < 0.3, errs  # (measured: 2 mm, 0.05 deg)

@@ -13,7 +13,7 @@ from slam_core.geometry.lie import umeyama
 from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, sim3_to_rigid, transform_points
 from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
-from slam_core.registration import PointSet, RegistrationError, colored_icp
+from slam_core.registration import PointSet, RegistrationError, colored_icp, icp_point_to_plane
 from slam_core.slam.buffer import KeyframeBuffer
 from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
@@ -102,13 +102,17 @@ class MonoEMGS:
         for f, p in zip(frames, batch.frames):
             T = p.T_anchor_cam if p.T_anchor_cam is not None else np.eye(4)
             T = T.copy()
+            obs_f = self._obs(p, f)
+            fit = None
+            if obs_all and self.cfg.init_register and self.mode != "naive":
+                T, fit = self._register_initial(obs_f, obs_all, T, f.index)
             self.poses[f.index] = T
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             if f is frames[0]:  # the anchor's prediction in the world where confident (the scale reference)
                 self.anchor_world = np.where(p.conf.reshape(-1, 1) >= self.cfg.min_conf, self.world_pts[f.index], np.nan)
-            obs_all.append(self._obs(p, f).transformed(T))
+            obs_all.append(obs_f.transformed(T))
             self.buffer.push(f.index, f)
-            out.append(FrameResult(f.index, T, FrameStatus.INIT, True))
+            out.append(FrameResult(f.index, T, FrameStatus.INIT, True, float("nan") if fit is None else fit))
         from slam_core.slam.points import Observation
 
         cat = lambda name: None if getattr(obs_all[0], name) is None else np.concatenate([getattr(o, name) for o in obs_all])  # noqa: E731
@@ -120,6 +124,32 @@ class MonoEMGS:
         self.results += out
         self.n_frames += len(frames)
         return out
+
+    def _register_initial(self, obs_f, placed, T, index):
+        """An initial frame's pose: point-to-plane ICP of its points (placed by the prior's pose ``T``) against
+        the initial frames already placed, 12 then 4 cm correspondences. The batch shares one scale, so the
+        correction is rigid; the prior's relative poses carry their own noise (the simulated profiles' 1-5 deg,
+        2-15 cm; real models' pose heads alike), which otherwise goes into the first map and the trajectory's
+        start unchecked (a degree moves points 5 cm at 3 m, beyond tracking's coloured-ICP levels; the
+        coloured ICP also found no correspondences between two raw pointmaps where this converges). A
+        registration that fails or fits below ``min_fitness`` keeps the prior's pose (an event)."""
+        world = obs_f.transformed(T)
+        cat = lambda name: np.concatenate([getattr(o, name) for o in placed])  # noqa: E731
+        src, target = PointSet(world.pts, world.normals), PointSet(cat("pts"), cat("normals"))
+        D = np.eye(4)
+        try:
+            for dist in (0.12, 0.04):
+                r = icp_point_to_plane(src, target, dist, init=D)
+                D = r.T_target_source
+        except RegistrationError as e:
+            self.events.append({"frame": index, "event": "init-register-failed", "reason": str(e)})
+            return T, None
+        if r.fitness < self.cfg.min_fitness:
+            self.events.append({"frame": index, "event": "init-register-failed",
+                                "reason": f"ICP fitness {r.fitness:.2f} < {self.cfg.min_fitness}"})
+            return T, float(r.fitness)
+        T_new, _ = sim3_to_rigid(D @ T)
+        return T_new, float(r.fitness)
 
     # ---------------------------------------------------------------- per frame
     def step(self, frame) -> FrameResult:
