@@ -237,7 +237,7 @@ def test_strided_pointmap_normals_equal_the_full_maps_at_those_pixels():
 
 def test_the_initial_frames_are_registered_not_taken_from_the_prior(indoor_seq):
     """The prior's relative poses of the initial batch carry noise (here 2 deg and 5 cm per frame, the mast3r
-    profile's, on clean depth); init_register (the default) corrects each initial frame by point-to-plane ICP against
+    profile's, on clean depth); init_register (opt-in) corrects each initial frame by point-to-plane ICP against
     the ones placed before it, so the first map and the trajectory's start hold the true relative poses, and
     without it they keep the prior's errors."""
     from slam_core.data import BlendslamSequence

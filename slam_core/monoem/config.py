@@ -69,7 +69,8 @@ class MonoEMConfig(SLAMConfig):
     submap_margin: float = 0.3
     anchor_scale: float = 1.0      # weight (log space) of the scale against the anchor's first prediction vs the
     #                                overlap frame's: 0 = chained frame to frame (the first version), 1 = the anchor
-    init_register: bool = True     # the initial frames registered to one another (point-to-plane ICP) from the prior's poses
+    init_register: bool = False    # the initial frames registered to one another (point-to-plane ICP) from the prior's
+    #                                poses (off: on the indoor suite it made seed 3's scale drift worse, docs/monoem.md)
     scale: str = "auto"            # each frame's Sim(3) scale: estimate | hold (SE(3): the prior's scale as it is);
     #                                auto = hold with a metric prior (sensor depth), estimate otherwise
 
