@@ -93,10 +93,10 @@ def frame_match_dt(t_gt: np.ndarray) -> float:
 def align_to_groundtruth(t_gt, T_gt, t_est, T_est, align: str):
     """The transform taking an estimate (and its map) into the ground-truth world, x_gt = s R x + t
     (``align`` none / se3 / sim3), the matched indices (ig into the ground truth, ie into the estimate;
-    frames without ground truth left out) and a record of the fit. Umeyama on the matched positions,
-    with the orientations fixing what the positions leave free (``umeyama_poses``: the rotation about a
-    nearly straight path, which positions alone leave to noise and which turns the whole map about it);
-    on a well-spread path the same as the ATE's alignment to a fraction of its residual."""
+    frames without ground truth left out) and a record of the fit. The matched positions and orientations
+    fitted together, each weighted by its own scatter (``umeyama_poses``): the orientations pin the rotation
+    about a nearly straight path, which positions alone leave to noise and which turns the whole map about
+    it; on the indoor suite's rooms within 0.2-1.4 degrees of the ATE's positions-only alignment."""
     from slam_core.geometry.lie import umeyama_poses
     from slam_core.metrics.trajectory import match_timestamps
 
