@@ -52,6 +52,16 @@ def se3_exp(tau: torch.Tensor) -> torch.Tensor:
     return T
 
 
+def _polar_rotation(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rotation R maximising tr(R^T H) (H = U diag(D) V^T, R = U S V^T with S the reflection guard);
+    returns R, D, S (tr(R^T H) = tr(diag(D) S): Umeyama's scale numerator)."""
+    U, D, Vt = np.linalg.svd(H)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    return U @ S @ Vt, D, S
+
+
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares (s, R, t) with dst ~ s R src + t (Umeyama 1991). src, dst: [N, 3]. Returns R, t, s."""
     src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
@@ -60,25 +70,11 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndar
     mu_s, mu_d = src.mean(0), dst.mean(0)
     xs, xd = src - mu_s, dst - mu_d
     cov = xd.T @ xs / len(src)
-    U, D, Vt = np.linalg.svd(cov)
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1
-    R = U @ S @ Vt
+    R, D, S = _polar_rotation(cov)
     var_s = (xs**2).sum() / len(src)
     s = float(np.trace(np.diag(D) @ S) / var_s) if with_scale else 1.0
     t = mu_d - s * R @ mu_s
     return R, t, s
-
-
-
-def _polar_rotation(H: np.ndarray) -> np.ndarray:
-    """The rotation R maximising tr(R^T H)."""
-    U, _, Vt = np.linalg.svd(H)
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1
-    return U @ S @ Vt
 
 
 def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -106,11 +102,11 @@ def umeyama_poses(T_src: np.ndarray, T_dst: np.ndarray, with_scale: bool) -> tup
     R0, t0, s0 = umeyama(ps, pd, with_scale)
     eps2 = float(np.mean(np.sum((pd - (s0 * ps @ R0.T + t0)) ** 2, axis=1)))
     M = np.einsum("nij,nkj->ik", Rd, Rs) / len(ps)
-    theta2 = float(np.mean(_angles(Rd, _polar_rotation(M) @ Rs) ** 2))
+    theta2 = float(np.mean(_angles(Rd, _polar_rotation(M)[0] @ Rs) ** 2))
     xs, xd = ps - ps.mean(0), pd - pd.mean(0)
     C = xd.T @ xs / len(ps)
     lam = eps2 / (2 * max(theta2, 1e-12))
-    R = _polar_rotation(s0 * C + lam * M)
+    R = _polar_rotation(s0 * C + lam * M)[0]
     var_s = float((xs**2).sum() / len(ps))
     s = max(float(np.trace(R.T @ C) / var_s), 1e-12) if with_scale else 1.0
     t = pd.mean(0) - s * R @ ps.mean(0)

@@ -148,8 +148,7 @@ class MonoEMGS:
             self.events.append({"frame": index, "event": "init-register-failed",
                                 "reason": f"ICP fitness {r.fitness:.2f} < {self.cfg.min_fitness}"})
             return T, float(r.fitness)
-        T_new, _ = sim3_to_rigid(D @ T)
-        return T_new, float(r.fitness)
+        return D @ T, float(r.fitness)  # both rigid
 
     # ---------------------------------------------------------------- per frame
     def step(self, frame) -> FrameResult:
