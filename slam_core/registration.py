@@ -168,3 +168,222 @@ def pnp_ransac(points_world: np.ndarray, pixels: np.ndarray, camera: PinholeCame
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, tvec.ravel()
     return PnPResult(True, T, idx[inl.ravel()])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# coloured ICP with projective association (a frame registered to a model seen from the frame's camera)
+
+
+def _intensity(colors: np.ndarray) -> np.ndarray:
+    """Open3D's intensity of an RGB colour in [0, 1]: the channels' mean."""
+    return np.asarray(colors, np.float64).mean(1)
+
+
+@dataclass
+class ProjectiveTarget:
+    """A target point set z-buffered into the image grid of one camera (``cell`` x ``cell`` pixels per grid
+    cell, the nearest point kept), with each kept point's normal, intensity and intensity gradient in its
+    tangent plane (Park et al. 2017, eq. 10, from the neighbouring cells' points instead of a KD-tree
+    radius). ``S_cam_world`` takes target points into that camera (a Sim(3) allowed: a frame's prediction
+    placed in the world with its scale)."""
+
+    camera: PinholeCamera
+    S_cam_world: np.ndarray
+    cell: int
+    points: np.ndarray     # [Hc, Wc, 3]
+    normals: np.ndarray    # [Hc, Wc, 3]
+    intensity: np.ndarray  # [Hc, Wc]
+    gradient: np.ndarray   # [Hc, Wc, 3], tangent to the normal
+    valid: np.ndarray      # [Hc, Wc] bool
+
+    @classmethod
+    def build(cls, target: PointSet, camera: PinholeCamera, S_cam_world: np.ndarray, cell: int = 4,
+              gradient_radius: float = 0.08) -> "ProjectiveTarget":
+        _check(target, target, need_normals=True, need_colors=True)
+        hc, wc = -(-camera.height // cell), -(-camera.width // cell)
+        S = np.asarray(S_cam_world, np.float64)
+        pc = target.points @ S[:3, :3].T + S[:3, 3]
+        z = pc[:, 2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        u, v = camera.fx * pc[:, 0] / zs + camera.cx, camera.fy * pc[:, 1] / zs + camera.cy
+        cu, cv = np.floor((u + 0.5) / cell).astype(np.int64), np.floor((v + 0.5) / cell).astype(np.int64)
+        ok = np.nonzero(front & (cu >= 0) & (cu < wc) & (cv >= 0) & (cv < hc))[0]
+        lin = cv[ok] * wc + cu[ok]
+        order = np.lexsort((z[ok], lin))
+        ls = lin[order]
+        first = np.r_[True, ls[1:] != ls[:-1]] if len(ls) else np.zeros(0, bool)
+        keep, cells = ok[order[first]], ls[first]
+        P = np.zeros((hc * wc, 3))
+        N = np.zeros((hc * wc, 3))
+        intensity = np.zeros(hc * wc)
+        valid = np.zeros(hc * wc, bool)
+        P[cells], N[cells], valid[cells] = target.points[keep], target.normals[keep], True
+        nrm = np.linalg.norm(N[cells], axis=1, keepdims=True)
+        N[cells] /= np.maximum(nrm, 1e-12)
+        intensity[cells] = _intensity(target.colors[keep])
+        P, N, intensity, valid = P.reshape(hc, wc, 3), N.reshape(hc, wc, 3), intensity.reshape(hc, wc), valid.reshape(hc, wc)
+        grad = _tangent_gradients(P, N, intensity, valid, gradient_radius)
+        return cls(camera, S, cell, P, N, intensity, grad, valid)
+
+    def __len__(self):
+        return int(self.valid.sum())
+
+    def cells_of(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The grid cell (row, column) each world point projects into, and whether it lies in front."""
+        S, cam = self.S_cam_world, self.camera
+        pc = pts @ S[:3, :3].T + S[:3, 3]
+        z = pc[:, 2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        u, v = cam.fx * pc[:, 0] / zs + cam.cx, cam.fy * pc[:, 1] / zs + cam.cy
+        return (np.floor((v + 0.5) / self.cell).astype(np.int64), np.floor((u + 0.5) / self.cell).astype(np.int64),
+                front)
+
+    def nearest(self, pts: np.ndarray, search: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """For each world point the nearest (3D) target point among the cells within ``search`` cells of the
+        one it projects into: (flat cell index or -1, distance; inf where none)."""
+        hc, wc = self.valid.shape
+        cv, cu, front = self.cells_of(pts)
+        inside = front & (cv >= 0) & (cv < hc) & (cu >= 0) & (cu < wc)
+        table = self._neighbour_table(search)                       # [cells + 1, k]: -1 = none; the last row none
+        cand = table[np.where(inside, cv * wc + cu, hc * wc)]       # [N, k]
+        d2 = None
+        for axis, Pa in enumerate(self._points32):  # per axis (a reduction over a length-3 axis is slow in numpy)
+            da = Pa[cand] - pts[:, axis, None].astype(np.float32)  # entry -1 of Pa: far away
+            d2 = da * da if d2 is None else d2 + da * da
+        j = np.argmin(d2, axis=1)
+        best = np.take_along_axis(cand, j[:, None], 1)[:, 0]
+        dist = np.sqrt(np.take_along_axis(d2, j[:, None], 1)[:, 0].astype(np.float64))
+        none = best < 0
+        dist[none] = np.inf
+        return best, dist
+
+    def _neighbour_table(self, search: int) -> np.ndarray:
+        """Per cell the flat indices of the valid cells within ``search`` cells (-1 padding), one extra row of
+        -1 for points outside the grid; and the points as float32 with a far-away row at index -1."""
+        cached = getattr(self, "_table", None)
+        if cached is not None and cached[0] == search:
+            return cached[1]
+        hc, wc = self.valid.shape
+        r, c = np.mgrid[0:hc, 0:wc]
+        cols = []
+        for dv in range(-search, search + 1):
+            for du in range(-search, search + 1):
+                rr, cc = r + dv, c + du
+                ok = (rr >= 0) & (rr < hc) & (cc >= 0) & (cc < wc)
+                lin = np.where(ok, rr * wc + cc, 0)
+                ok &= self.valid.ravel()[lin].reshape(hc, wc)
+                cols.append(np.where(ok, lin, -1).ravel())
+        table = np.concatenate([np.stack(cols, 1), np.full((1, len(cols)), -1)]).astype(np.int64)
+        self._table = (search, table)
+        self._points32 = tuple(np.append(self.points[..., a].ravel(), 1e6).astype(np.float32) for a in range(3))
+        return table
+
+
+def _tangent_gradients(P, N, intensity, valid, radius):
+    """Park et al.'s per-point intensity gradient d_p in the tangent plane: least squares of d . (q' - p) =
+    I(q) - I(p) over the neighbours q (the 8 surrounding grid cells within ``radius``; q' is q projected on
+    p's tangent plane) with d . n = 0; zero where fewer than 3 neighbours."""
+    hc, wc = valid.shape
+    A = np.zeros((hc, wc, 3, 3))
+    b = np.zeros((hc, wc, 3))
+    cnt = np.zeros((hc, wc))
+    pad = lambda x, fill: np.pad(x, [(1, 1), (1, 1)] + [(0, 0)] * (x.ndim - 2), constant_values=fill)  # noqa: E731
+    Pp, Ip, Vp = pad(P, 0.0), pad(intensity, 0.0), pad(valid, False)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            if dv == 0 and du == 0:
+                continue
+            Q = Pp[1 + dv:1 + dv + hc, 1 + du:1 + du + wc]
+            d = Q - P
+            ok = valid & Vp[1 + dv:1 + dv + hc, 1 + du:1 + du + wc] & (np.sum(d * d, axis=2) < radius ** 2)
+            dt = d - np.sum(d * N, axis=2, keepdims=True) * N
+            dt = np.where(ok[..., None], dt, 0.0)
+            di = np.where(ok, Ip[1 + dv:1 + dv + hc, 1 + du:1 + du + wc] - intensity, 0.0)
+            A += dt[..., :, None] * dt[..., None, :]
+            b += dt * di[..., None]
+            cnt += ok
+    A += N[..., :, None] * N[..., None, :] * np.maximum(cnt, 1)[..., None, None]  # d . n = 0
+    A += np.eye(3) * 1e-10
+    g = np.linalg.solve(A, b[..., None])[..., 0]
+    g[~valid | (cnt < 3)] = 0.0
+    return g - np.sum(g * N, axis=2, keepdims=True) * N
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * (K @ K)
+
+
+def projective_colored_icp(src: PointSet, target: ProjectiveTarget, max_dists=(0.06, 0.03), iterations=(30, 20),
+                           strides=(2, 1), init: np.ndarray | None = None, lambda_geometric: float = 0.968,
+                           search: int = 1, min_step: float = 1e-4) -> RegistrationResult:
+    """Coloured ICP (Park et al. 2017: point-to-plane plus the intensity term of the target's tangent-plane
+    colour gradient, weights lambda and 1 - lambda, Gauss-Newton on SE(3)) with correspondences found by
+    projecting each source point into the target's grid (the nearest target point of the surrounding
+    cells, within ``max_dist``) instead of a KD-tree search: coarse to fine over ``max_dists``, every
+    ``strides``-th source point at each level. A level stops after an update below ``min_step`` (radians and
+    metres) or, as Open3D's, when fitness and RMSE change by < 1e-6. ``fitness``: the fraction of source
+    points with a correspondence at the last level."""
+    _check(src, PointSet(np.zeros((3, 3)), np.zeros((3, 3))), need_normals=False)
+    if src.colors is None:
+        raise RegistrationError("coloured ICP needs colours on both point sets")
+    if len(target) < 10:
+        raise RegistrationError(f"projective coloured ICP: {len(target)} target cells in view (needs 10)")
+    T = np.eye(4) if init is None else np.asarray(init, np.float64).copy()
+    Isrc_all = _intensity(src.colors)
+    flatP, flatN = target.points.reshape(-1, 3), target.normals.reshape(-1, 3)
+    flatI, flatG = target.intensity.ravel(), target.gradient.reshape(-1, 3)
+    wg, wc = np.sqrt(lambda_geometric), np.sqrt(1.0 - lambda_geometric)
+    fitness, rmse = 0.0, 0.0
+    for max_d, iters, stride in zip(max_dists, iterations, strides):
+        X, Isrc = src.points[::stride], Isrc_all[::stride]
+        prev = None
+        for _ in range(iters + 1):
+            p = X @ T[:3, :3].T + T[:3, 3]
+            idx, dist = target.nearest(p, search)
+            c = dist < max_d
+            fitness = float(c.mean()) if len(c) else 0.0
+            rmse = float(np.sqrt(np.mean(dist[c] ** 2))) if c.any() else 0.0
+            if prev is not None and abs(prev[0] - fitness) < 1e-6 and abs(prev[1] - rmse) < 1e-6:
+                break
+            if _ == iters:
+                break
+            prev = (fitness, rmse)
+            if c.sum() < 6:
+                raise RegistrationError(f"projective coloured ICP: {int(c.sum())} correspondences within {max_d} m")
+            ic = idx[c]
+            pc, n, g = p[c], flatN[ic], flatG[ic]
+            diff = pc - flatP[ic]
+            m = len(ic)
+            J = np.empty((2 * m, 6))
+            r = np.empty(2 * m)
+            r[:m] = wg * np.einsum("ij,ij->i", diff, n)
+            # g is tangent: d . (p_proj - q) = d . (p - q)
+            r[m:] = wc * (flatI[ic] + np.einsum("ij,ij->i", g, diff) - Isrc[c])
+            for rows, a, w in ((slice(0, m), n, wg), (slice(m, None), g, wc)):
+                J[rows, 0] = w * (pc[:, 1] * a[:, 2] - pc[:, 2] * a[:, 1])  # (p x a): the rotation columns
+                J[rows, 1] = w * (pc[:, 2] * a[:, 0] - pc[:, 0] * a[:, 2])
+                J[rows, 2] = w * (pc[:, 0] * a[:, 1] - pc[:, 1] * a[:, 0])
+                J[rows, 3:] = w * a
+            H, gvec = J.T @ J, J.T @ r
+            try:
+                xi = -np.linalg.solve(H + np.eye(6) * 1e-12 * np.trace(H), gvec)
+            except np.linalg.LinAlgError:
+                raise RegistrationError("projective coloured ICP: singular normal equations") from None
+            D = np.eye(4)
+            D[:3, :3], D[:3, 3] = _rodrigues(xi[:3]), xi[3:]
+            T = D @ T
+            if np.linalg.norm(xi[:3]) < min_step and np.linalg.norm(xi[3:]) < min_step:
+                prev = None  # converged: the final association below
+                p = X @ T[:3, :3].T + T[:3, 3]
+                idx, dist = target.nearest(p, search)
+                c = dist < max_d
+                fitness = float(c.mean()) if len(c) else 0.0
+                rmse = float(np.sqrt(np.mean(dist[c] ** 2))) if c.any() else 0.0
+                break
+    return RegistrationResult(T, fitness, rmse)

@@ -13,7 +13,8 @@ from slam_core.geometry.lie import umeyama
 from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, sim3_to_rigid, transform_points
 from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
-from slam_core.registration import PointSet, RegistrationError, colored_icp, icp_point_to_plane
+from slam_core.registration import (PointSet, ProjectiveTarget, RegistrationError, colored_icp, icp_point_to_plane,
+                                    projective_colored_icp)
 from slam_core.slam.buffer import KeyframeBuffer
 from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
@@ -22,11 +23,13 @@ from slam_core.slam.results import FrameResult, FrameStatus
 def _robust_sim3(src, dst, iters=3, with_scale=True):
     """Umeyama Sim(3) (SE(3), s = 1, without ``with_scale``) on pixel-aligned point pairs with trimming of the
     worst 20% (flying pixels)."""
-    keep = np.ones(len(src), bool)
+    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+    keep = slice(None)
     for _ in range(iters):
         R, t, s = umeyama(src[keep], dst[keep], with_scale=with_scale)
-        r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
-        keep = r <= np.percentile(r, 80)
+        e = src @ (s * R).T + t - dst
+        r2 = np.einsum("ij,ij->i", e, e)  # squared: the same order, so the same 80% kept
+        keep = r2 <= np.percentile(r2, 80)
     return R, t, s
 
 
@@ -202,8 +205,7 @@ class MonoEMGS:
         D = np.eye(4)
         if len(target) >= 50:
             try:
-                r = _colored_icp(PointSet(world.pts, world.normals, world.colors), target, voxels=cfg.icp_voxels,
-                                 iterations=cfg.icp_iterations)
+                r = self._fine_icp(PointSet(world.pts, world.normals, world.colors), target, S_w_c)
                 D, fitness = r.T_target_source, r.fitness
             except RegistrationError:
                 fitness = 0.0
@@ -246,6 +248,17 @@ class MonoEMGS:
         self.results.append(res)
         self.n_frames += 1
         return res
+
+    def _fine_icp(self, src: PointSet, target: PointSet, S_w_c):
+        """Coloured ICP of the frame's points (placed by ``S_w_c``) against the submap's surface samples:
+        ``fine_icp = "projective"`` associates by projecting into the samples z-buffered in the frame's
+        camera (no KD-tree), "open3d" by Open3D's KD-tree search over voxel-downsampled clouds."""
+        cfg = self.cfg
+        if cfg.fine_icp == "open3d":
+            return _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
+        grid = ProjectiveTarget.build(target, self.camera, inverse_general(S_w_c), cell=cfg.icp_cell)
+        return projective_colored_icp(src, grid, max_dists=tuple(1.5 * v for v in cfg.icp_voxels),
+                                      iterations=cfg.icp_iterations, strides=cfg.icp_strides)
 
     def _naive(self, frame, pc) -> FrameResult:
         T, _ = sim3_to_rigid(pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity())
