@@ -181,26 +181,31 @@ def _intensity(colors: np.ndarray) -> np.ndarray:
 
 @dataclass
 class ProjectiveTarget:
-    """A target point set z-buffered into the image grid of one camera (``cell`` x ``cell`` pixels per grid
-    cell, the nearest point kept), with each kept point's normal, intensity and intensity gradient in its
-    tangent plane (Park et al. 2017, eq. 10, from the neighbouring cells' points instead of a KD-tree
-    radius). ``S_cam_world`` takes target points into that camera (a Sim(3) allowed: a frame's prediction
-    placed in the world with its scale)."""
+    """A target point set binned into the image grid of one camera (``cell`` x ``cell`` pixels per grid
+    cell, up to ``layers`` points per cell, nearest the camera first), with each kept point's normal,
+    intensity and intensity gradient in its tangent plane (Park et al. 2017, eq. 10, from the points of the
+    neighbouring cells instead of a KD-tree radius). ``S_cam_world`` takes target points into that camera
+    (a Sim(3) allowed: a frame's prediction placed in the world with its scale). Keeping only the point
+    nearest the camera per cell (a z-buffer) biases the target towards the camera by the spread of the
+    surface's points (a frame registered to it sits too near): several layers leave the choice to the
+    3D nearest-point search, as a KD-tree's."""
 
     camera: PinholeCamera
     S_cam_world: np.ndarray
     cell: int
-    points: np.ndarray     # [Hc, Wc, 3]
-    normals: np.ndarray    # [Hc, Wc, 3]
-    intensity: np.ndarray  # [Hc, Wc]
-    gradient: np.ndarray   # [Hc, Wc, 3], tangent to the normal
-    valid: np.ndarray      # [Hc, Wc] bool
+    points: np.ndarray     # [Hc, Wc, L, 3]
+    normals: np.ndarray    # [Hc, Wc, L, 3]
+    intensity: np.ndarray  # [Hc, Wc, L]
+    gradient: np.ndarray   # [Hc, Wc, L, 3], tangent to the normal
+    valid: np.ndarray      # [Hc, Wc, L] bool
 
     @classmethod
     def build(cls, target: PointSet, camera: PinholeCamera, S_cam_world: np.ndarray, cell: int = 4,
-              gradient_radius: float = 0.08) -> "ProjectiveTarget":
+              layers: int = 2, gradient_reach: float = 4.0) -> "ProjectiveTarget":
+        """``gradient_reach``: a neighbouring point counts for the gradient within this many cells'
+        footprints (cell x depth / focal length) of the point: across a depth edge it does not."""
         _check(target, target, need_normals=True, need_colors=True)
-        hc, wc = -(-camera.height // cell), -(-camera.width // cell)
+        hc, wc, L = -(-camera.height // cell), -(-camera.width // cell), layers
         S = np.asarray(S_cam_world, np.float64)
         pc = target.points @ S[:3, :3].T + S[:3, 3]
         z = pc[:, 2]
@@ -212,18 +217,21 @@ class ProjectiveTarget:
         lin = cv[ok] * wc + cu[ok]
         order = np.lexsort((z[ok], lin))
         ls = lin[order]
-        first = np.r_[True, ls[1:] != ls[:-1]] if len(ls) else np.zeros(0, bool)
-        keep, cells = ok[order[first]], ls[first]
-        P = np.zeros((hc * wc, 3))
-        N = np.zeros((hc * wc, 3))
-        intensity = np.zeros(hc * wc)
-        valid = np.zeros(hc * wc, bool)
-        P[cells], N[cells], valid[cells] = target.points[keep], target.normals[keep], True
-        nrm = np.linalg.norm(N[cells], axis=1, keepdims=True)
-        N[cells] /= np.maximum(nrm, 1e-12)
-        intensity[cells] = _intensity(target.colors[keep])
-        P, N, intensity, valid = P.reshape(hc, wc, 3), N.reshape(hc, wc, 3), intensity.reshape(hc, wc), valid.reshape(hc, wc)
-        grad = _tangent_gradients(P, N, intensity, valid, gradient_radius)
+        start = np.searchsorted(ls, ls)           # the first sorted position of each point's cell
+        rank = np.arange(len(ls)) - start         # 0 = nearest the camera in its cell
+        sel = rank < L
+        keep, slots = ok[order[sel]], ls[sel] * L + rank[sel]
+        n = hc * wc * L
+        P, N, intensity, valid = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n, bool)
+        P[slots], valid[slots] = target.points[keep], True
+        N[slots] = target.normals[keep] / np.maximum(np.linalg.norm(target.normals[keep], axis=1, keepdims=True), 1e-12)
+        intensity[slots] = _intensity(target.colors[keep])
+        reach = np.zeros(n)
+        reach[slots] = gradient_reach * cell * z[keep] / min(camera.fx, camera.fy)
+        shape = (hc, wc, L)
+        P, N, intensity, valid, reach = (P.reshape(*shape, 3), N.reshape(*shape, 3), intensity.reshape(shape),
+                                         valid.reshape(shape), reach.reshape(shape))
+        grad = _tangent_gradients(P, N, intensity, valid, reach)
         return cls(camera, S, cell, P, N, intensity, grad, valid)
 
     def __len__(self):
@@ -242,8 +250,8 @@ class ProjectiveTarget:
 
     def nearest(self, pts: np.ndarray, search: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """For each world point the nearest (3D) target point among the cells within ``search`` cells of the
-        one it projects into: (flat cell index or -1, distance; inf where none)."""
-        hc, wc = self.valid.shape
+        one it projects into: (flat slot index or -1, distance; inf where none)."""
+        hc, wc, _ = self.valid.shape
         cv, cu, front = self.cells_of(pts)
         inside = front & (cv >= 0) & (cv < hc) & (cu >= 0) & (cu < wc)
         table = self._neighbour_table(search)                       # [cells + 1, k]: -1 = none; the last row none
@@ -260,21 +268,23 @@ class ProjectiveTarget:
         return best, dist
 
     def _neighbour_table(self, search: int) -> np.ndarray:
-        """Per cell the flat indices of the valid cells within ``search`` cells (-1 padding), one extra row of
-        -1 for points outside the grid; and the points as float32 with a far-away row at index -1."""
+        """Per cell the flat slot indices of the valid points within ``search`` cells (-1 padding), one extra
+        row of -1 for points outside the grid; and the points as float32 with a far-away entry at -1."""
         cached = getattr(self, "_table", None)
         if cached is not None and cached[0] == search:
             return cached[1]
-        hc, wc = self.valid.shape
+        hc, wc, L = self.valid.shape
         r, c = np.mgrid[0:hc, 0:wc]
+        flat_valid = self.valid.ravel()
         cols = []
         for dv in range(-search, search + 1):
             for du in range(-search, search + 1):
                 rr, cc = r + dv, c + du
-                ok = (rr >= 0) & (rr < hc) & (cc >= 0) & (cc < wc)
-                lin = np.where(ok, rr * wc + cc, 0)
-                ok &= self.valid.ravel()[lin].reshape(hc, wc)
-                cols.append(np.where(ok, lin, -1).ravel())
+                ok = ((rr >= 0) & (rr < hc) & (cc >= 0) & (cc < wc)).ravel()
+                cell = np.where(ok, (rr * wc + cc).ravel(), 0)
+                for layer in range(L):
+                    slot = cell * L + layer
+                    cols.append(np.where(ok & flat_valid[slot], slot, -1))
         table = np.concatenate([np.stack(cols, 1), np.full((1, len(cols)), -1)]).astype(np.int64)
         self._table = (search, table)
         self._points32 = tuple(np.append(self.points[..., a].ravel(), 1e6).astype(np.float32) for a in range(3))
@@ -283,32 +293,36 @@ class ProjectiveTarget:
 
 def _tangent_gradients(P, N, intensity, valid, radius):
     """Park et al.'s per-point intensity gradient d_p in the tangent plane: least squares of d . (q' - p) =
-    I(q) - I(p) over the neighbours q (the 8 surrounding grid cells within ``radius``; q' is q projected on
-    p's tangent plane) with d . n = 0; zero where fewer than 3 neighbours."""
-    hc, wc = valid.shape
-    A = np.zeros((hc, wc, 3, 3))
-    b = np.zeros((hc, wc, 3))
-    cnt = np.zeros((hc, wc))
+    I(q) - I(p) over the neighbours q (the points of the 3 x 3 surrounding grid cells within ``radius`` of p;
+    q' is q projected on p's tangent plane) with d . n = 0; zero where fewer than 3 neighbours. Arrays
+    [Hc, Wc, L(, 3)]."""
+    hc, wc, L = valid.shape
+    A = np.zeros((hc, wc, L, 3, 3))
+    b = np.zeros((hc, wc, L, 3))
+    cnt = np.zeros((hc, wc, L))
     pad = lambda x, fill: np.pad(x, [(1, 1), (1, 1)] + [(0, 0)] * (x.ndim - 2), constant_values=fill)  # noqa: E731
     Pp, Ip, Vp = pad(P, 0.0), pad(intensity, 0.0), pad(valid, False)
+    r2 = radius * radius
     for dv in (-1, 0, 1):
         for du in (-1, 0, 1):
-            if dv == 0 and du == 0:
-                continue
-            Q = Pp[1 + dv:1 + dv + hc, 1 + du:1 + du + wc]
-            d = Q - P
-            ok = valid & Vp[1 + dv:1 + dv + hc, 1 + du:1 + du + wc] & (np.sum(d * d, axis=2) < radius ** 2)
-            dt = d - np.sum(d * N, axis=2, keepdims=True) * N
-            dt = np.where(ok[..., None], dt, 0.0)
-            di = np.where(ok, Ip[1 + dv:1 + dv + hc, 1 + du:1 + du + wc] - intensity, 0.0)
-            A += dt[..., :, None] * dt[..., None, :]
-            b += dt * di[..., None]
-            cnt += ok
+            win = (slice(1 + dv, 1 + dv + hc), slice(1 + du, 1 + du + wc))
+            for k in range(L):
+                Q, Vq, Iq = Pp[win][:, :, k:k + 1], Vp[win][:, :, k:k + 1], Ip[win][:, :, k:k + 1]
+                d = Q - P
+                ok = valid & Vq & (np.sum(d * d, axis=-1) < r2)
+                if dv == 0 and du == 0:
+                    ok[:, :, k] = False  # not the point itself
+                dt = d - np.sum(d * N, axis=-1, keepdims=True) * N
+                dt = np.where(ok[..., None], dt, 0.0)
+                di = np.where(ok, Iq - intensity, 0.0)
+                A += dt[..., :, None] * dt[..., None, :]
+                b += dt * di[..., None]
+                cnt += ok
     A += N[..., :, None] * N[..., None, :] * np.maximum(cnt, 1)[..., None, None]  # d . n = 0
     A += np.eye(3) * 1e-10
     g = np.linalg.solve(A, b[..., None])[..., 0]
     g[~valid | (cnt < 3)] = 0.0
-    return g - np.sum(g * N, axis=2, keepdims=True) * N
+    return g - np.sum(g * N, axis=-1, keepdims=True) * N
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
@@ -319,41 +333,41 @@ def _rodrigues(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * (K @ K)
 
 
-def projective_colored_icp(src: PointSet, target: ProjectiveTarget, max_dists=(0.06, 0.03), iterations=(30, 20),
-                           strides=(2, 1), init: np.ndarray | None = None, lambda_geometric: float = 0.968,
-                           search: int = 1, min_step: float = 1e-4) -> RegistrationResult:
+def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04, 0.02), iterations=(30, 20),
+                           init: np.ndarray | None = None, lambda_geometric: float = 0.968, search: int = 1,
+                           min_step: float = 1e-4) -> RegistrationResult:
     """Coloured ICP (Park et al. 2017: point-to-plane plus the intensity term of the target's tangent-plane
     colour gradient, weights lambda and 1 - lambda, Gauss-Newton on SE(3)) with correspondences found by
     projecting each source point into the target's grid (the nearest target point of the surrounding
-    cells, within ``max_dist``) instead of a KD-tree search: coarse to fine over ``max_dists``, every
-    ``strides``-th source point at each level. A level stops after an update below ``min_step`` (radians and
-    metres) or, as Open3D's, when fitness and RMSE change by < 1e-6. ``fitness``: the fraction of source
-    points with a correspondence at the last level."""
+    cells) instead of a KD-tree search. Coarse to fine as ``colored_icp``: at each level the source is
+    voxel-downsampled to ``voxels`` (its normals and colours averaged) and correspondences lie within 1.5 x
+    the voxel. A level stops after an update below ``min_step`` (radians and metres) or, as Open3D's, when
+    fitness and RMSE change by < 1e-6. ``fitness``: the fraction of the (downsampled) source points with a
+    correspondence at the last level."""
     _check(src, PointSet(np.zeros((3, 3)), np.zeros((3, 3))), need_normals=False)
     if src.colors is None:
         raise RegistrationError("coloured ICP needs colours on both point sets")
     if len(target) < 10:
         raise RegistrationError(f"projective coloured ICP: {len(target)} target cells in view (needs 10)")
     T = np.eye(4) if init is None else np.asarray(init, np.float64).copy()
-    Isrc_all = _intensity(src.colors)
     flatP, flatN = target.points.reshape(-1, 3), target.normals.reshape(-1, 3)
     flatI, flatG = target.intensity.ravel(), target.gradient.reshape(-1, 3)
     wg, wc = np.sqrt(lambda_geometric), np.sqrt(1.0 - lambda_geometric)
-    fitness, rmse = 0.0, 0.0
-    for max_d, iters, stride in zip(max_dists, iterations, strides):
-        X, Isrc = src.points[::stride], Isrc_all[::stride]
-        prev = None
-        for _ in range(iters + 1):
-            p = X @ T[:3, :3].T + T[:3, 3]
-            idx, dist = target.nearest(p, search)
-            c = dist < max_d
-            fitness = float(c.mean()) if len(c) else 0.0
-            rmse = float(np.sqrt(np.mean(dist[c] ** 2))) if c.any() else 0.0
-            if prev is not None and abs(prev[0] - fitness) < 1e-6 and abs(prev[1] - rmse) < 1e-6:
-                break
-            if _ == iters:
-                break
-            prev = (fitness, rmse)
+    fitness = rmse = None
+
+    def associate(X, max_d):
+        p = X @ T[:3, :3].T + T[:3, 3]
+        idx, dist = target.nearest(p, search)
+        c = dist < max_d
+        return p, idx, c, float(c.mean()), float(np.sqrt(np.mean(dist[c] ** 2))) if c.any() else 0.0
+
+    for voxel, iters in zip(voxels, iterations):
+        level = src.voxel_downsample(voxel)
+        if len(level) < 10:
+            continue
+        X, Isrc, max_d = level.points, _intensity(level.colors), 1.5 * voxel
+        p, idx, c, fitness, rmse = associate(X, max_d)
+        for _ in range(iters):
             if c.sum() < 6:
                 raise RegistrationError(f"projective coloured ICP: {int(c.sum())} correspondences within {max_d} m")
             ic = idx[c]
@@ -378,12 +392,11 @@ def projective_colored_icp(src: PointSet, target: ProjectiveTarget, max_dists=(0
             D = np.eye(4)
             D[:3, :3], D[:3, 3] = _rodrigues(xi[:3]), xi[3:]
             T = D @ T
-            if np.linalg.norm(xi[:3]) < min_step and np.linalg.norm(xi[3:]) < min_step:
-                prev = None  # converged: the final association below
-                p = X @ T[:3, :3].T + T[:3, 3]
-                idx, dist = target.nearest(p, search)
-                c = dist < max_d
-                fitness = float(c.mean()) if len(c) else 0.0
-                rmse = float(np.sqrt(np.mean(dist[c] ** 2))) if c.any() else 0.0
+            before = (fitness, rmse)
+            p, idx, c, fitness, rmse = associate(X, max_d)
+            if (np.linalg.norm(xi[:3]) < min_step and np.linalg.norm(xi[3:]) < min_step) or \
+                    (abs(before[0] - fitness) < 1e-6 and abs(before[1] - rmse) < 1e-6):
                 break
+    if fitness is None:
+        raise RegistrationError("too few points left after voxel downsampling for coloured ICP")
     return RegistrationResult(T, fitness, rmse)

@@ -4,7 +4,8 @@ import pytest
 from slam_core.camera import PinholeCamera
 from slam_core.geometry.lie import se3_exp
 from slam_core.registration import (
-    PointSet, RegistrationError, colored_icp, icp_point_to_plane, pnp_ransac,
+    PointSet, ProjectiveTarget, RegistrationError, colored_icp, icp_point_to_plane, pnp_ransac,
+    projective_colored_icp,
 )
 import torch
 
@@ -49,6 +50,68 @@ def test_colored_icp_recovers_transform():
     np.testing.assert_allclose(r.T_target_source, T, atol=1e-2)
     with pytest.raises(RegistrationError, match="colours"):
         colored_icp(PointSet(src.points), tgt)
+
+
+def _corner_camera():
+    """A 320x240 camera at the box's centre looking into a corner (three faces in view): T_world_cam."""
+    d = np.array([1.0, 0.8, 1.2]) / np.linalg.norm([1.0, 0.8, 1.2])
+    x = np.cross(d, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(d, x), d], 1)
+    return PinholeCamera(320, 240, 200.0, 200.0, 159.5, 119.5), T
+
+
+def _box_normals(P):
+    n = np.zeros_like(P)
+    k = np.argmax(np.abs(P), 1)
+    n[np.arange(len(P)), k] = -np.sign(P[np.arange(len(P)), k])  # inward: towards the camera at the centre
+    return n
+
+
+def test_projective_colored_icp_recovers_transform_and_matches_open3d():
+    cam, T_wc = _corner_camera()
+    tgt = box_scene(n=60000, seed=2)
+    tgt.normals = _box_normals(tgt.points)
+    T = known_T(seed=6, rot=0.02, trans=0.02)
+    src0 = box_scene(n=20000, seed=7)
+    src = PointSet(src0.points, _box_normals(src0.points), src0.colors).transformed(np.linalg.inv(T))
+    grid = ProjectiveTarget.build(tgt, cam, np.linalg.inv(T_wc))
+    cells = grid.valid.any(-1)
+    assert cells.mean() > 0.6 and len(grid) > cells.sum()  # most cells see a face, some two samples
+    # only what the camera sees is registered (as a frame's points): the source points in its image
+    pc = src.points @ np.linalg.inv(T_wc)[:3, :3].T + np.linalg.inv(T_wc)[:3, 3]
+    z = np.maximum(pc[:, 2], 1e-6)
+    u, v = cam.fx * pc[:, 0] / z + cam.cx, cam.fy * pc[:, 1] / z + cam.cy
+    vis = (pc[:, 2] > 0.1) & (u > 0) & (u < cam.width - 1) & (v > 0) & (v < cam.height - 1)
+    src = PointSet(src.points[vis], src.normals[vis], src.colors[vis])
+    r = projective_colored_icp(src, grid, voxels=(0.08, 0.04), iterations=(30, 20))
+    assert r.fitness > 0.6 and r.inlier_rmse < 0.03
+    np.testing.assert_allclose(r.T_target_source, T, atol=2e-3)
+    o3d = colored_icp(src, tgt, voxels=(0.08, 0.04))
+    np.testing.assert_allclose(r.T_target_source, o3d.T_target_source, atol=5e-3)
+    # nothing of the target in view (the camera turned round): a clear error, not a silent identity
+    behind = np.diag([-1.0, 1.0, -1.0, 1.0]) @ np.linalg.inv(T_wc)
+    few = PointSet(tgt.points[:2000], tgt.normals[:2000], tgt.colors[:2000])
+    front = few.points @ behind[:3, :3].T + behind[:3, 3]
+    few = PointSet(few.points[front[:, 2] < 0], few.normals[front[:, 2] < 0], few.colors[front[:, 2] < 0])
+    with pytest.raises(RegistrationError, match="target cells in view"):
+        projective_colored_icp(src, ProjectiveTarget.build(few, cam, behind))
+
+
+def test_projective_target_intensity_gradient_on_a_ramp():
+    """Park et al.'s tangent-plane gradient of a plane z = 2 whose intensity rises 1/6 per metre along x: the
+    fitted gradient is (1/6, 0, 0), tangent to the normal."""
+    cam = PinholeCamera(64, 48, 40.0, 40.0, 31.5, 23.5)
+    g = np.mgrid[-1.5:1.5:120j, -1.2:1.2:100j].reshape(2, -1).T
+    P = np.c_[g, np.full(len(g), 2.0)]
+    C = np.repeat((0.3 + 0.5 * (P[:, 0] + 1.5) / 3)[:, None], 3, 1)  # 0.3 to 0.8 across 3 m: 1/6 per metre
+    tgt = PointSet(P, np.tile([0.0, 0.0, -1.0], (len(P), 1)), C)
+    grid = ProjectiveTarget.build(tgt, cam, np.eye(4), cell=2)
+    inner = grid.valid.copy()
+    inner[[0, -1], :] = inner[:, [0, -1]] = False
+    G = grid.gradient[inner]
+    np.testing.assert_allclose(G, np.tile([0.5 / 3, 0.0, 0.0], (len(G), 1)), atol=1e-6)
 
 
 def test_pnp_ransac_with_outliers():

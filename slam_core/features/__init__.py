@@ -45,7 +45,9 @@ class FeatureMap:
         f = np.take(g, y0 * w + x0, axis=0)
         f *= (1 - a) * (1 - b)
         for idx, wt in ((y0 * w + x1, a * (1 - b)), (y1 * w + x0, (1 - a) * b), (y1 * w + x1, a * b)):
-            f += wt * np.take(g, idx, axis=0)
+            corner = g[idx]
+            corner *= wt  # in place: one [M, D] temporary per corner, not two
+            f += corner
         return (f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 

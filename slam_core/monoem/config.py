@@ -67,8 +67,8 @@ class MonoEMConfig(SLAMConfig):
     icp_iterations: tuple = (30, 20)
     fine_icp: str = "projective"     # tracking's coloured ICP: projective (correspondences by projection into the
     #                                submap z-buffered in the frame's camera) | open3d (KD-tree, voxel levels)
-    icp_cell: int = 4              # projective: pixels per grid cell of the z-buffered submap
-    icp_strides: tuple = (2, 1)    # projective: every n-th frame point per level (coarse to fine)
+    icp_cell: int = 4              # projective: pixels per grid cell of the binned submap
+    icp_layers: int = 2            # projective: submap samples kept per cell (nearest the camera first)
     min_fitness: float = 0.3       # coloured-ICP fitness below this: tracking lost
     submap_margin: float = 0.3
     anchor_scale: float = 1.0      # weight (log space) of the scale against the anchor's first prediction vs the
@@ -80,7 +80,7 @@ class MonoEMConfig(SLAMConfig):
 
     POSITIVE: ClassVar[tuple] = ("buffer_size", "input_stride", "map_every", "points_per_gaussian", "point_stride",
                                  "em_knn", "em_subsample", "gate_chi2", "gate_normal_deg", "point_sigma_rel",
-                                 "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel", "icp_cell")
+                                 "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel", "icp_cell", "icp_layers")
     UNIT: ClassVar[tuple] = ("anchor_scale", "min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
     CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold"), "fine_icp": ("projective", "open3d")}
 

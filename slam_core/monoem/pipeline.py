@@ -82,16 +82,26 @@ class MonoEMGS:
         self.timings: dict[str, float] = {}
         self.events: list[dict] = []
         self.n_frames = 0
+        self._feature_s = 0.0  # the feature model's time since the last _tick (booked as "features", not twice)
 
     # ---------------------------------------------------------------- helpers
     def _tick(self, name, t0):
-        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+        """Add the time since ``t0`` to stage ``name`` (less the feature model's, which ``_obs`` books as
+        "features") and return a new start."""
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0 - self._feature_s
+        self._feature_s = 0.0
         return time.perf_counter()
 
     def _obs(self, pred, frame, features: bool = True):
         """Observation points of a prediction; features only where they are read (a frame the full method
         fuses: tracking and the baselines' point clouds never read them)."""
-        feats = self.features(frame) if (features and self.features is not None) else None
+        feats = None
+        if features and self.features is not None:
+            t0 = time.perf_counter()
+            feats = self.features(frame)  # the feature model's own time: a stage of its own, inside the back end
+            dt = time.perf_counter() - t0
+            self.timings["features"] = self.timings.get("features", 0.0) + dt
+            self._feature_s += dt
         return observe(pred, frame.rgb, self.cfg.point_stride, self.cfg.min_conf, self.cfg.max_depth, feats)
 
     # ---------------------------------------------------------------- initialisation
@@ -256,9 +266,9 @@ class MonoEMGS:
         cfg = self.cfg
         if cfg.fine_icp == "open3d":
             return _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
-        grid = ProjectiveTarget.build(target, self.camera, inverse_general(S_w_c), cell=cfg.icp_cell)
-        return projective_colored_icp(src, grid, max_dists=tuple(1.5 * v for v in cfg.icp_voxels),
-                                      iterations=cfg.icp_iterations, strides=cfg.icp_strides)
+        grid = ProjectiveTarget.build(target, self.camera, inverse_general(S_w_c), cell=cfg.icp_cell,
+                                      layers=cfg.icp_layers)
+        return projective_colored_icp(src, grid, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
 
     def _naive(self, frame, pc) -> FrameResult:
         T, _ = sim3_to_rigid(pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity())
