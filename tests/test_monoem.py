@@ -263,3 +263,35 @@ def test_the_initial_frames_are_registered_not_taken_from_the_prior(indoor_seq):
             assert all(np.isfinite(r.fitness) and r.fitness >= 0.3 for r in out[1:]), [r.fitness for r in out]
     assert errs[False][0] > 0.03 and errs[False][1] > 1.0, errs  # the prior's noise, kept
     assert errs[True][0] < 0.01 and errs[True][1] < 0.3, errs  # (measured: 2 mm, 0.05 deg)
+
+
+def test_projective_fine_icp_tracks_as_open3ds(tmp_path):
+    """fine_icp = "projective" (correspondences by projection into the submap binned in the frame's camera)
+    tracks the same frames as Open3D's KD-tree coloured ICP: every frame tracked by the fine step (none
+    relocalised: the relocalisation is Open3D's either way), the two trajectories within a centimetre of each
+    other and of the truth (the world is the anchor's camera). 320x240: at 160x120 both fall to relocalisation."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors import make_prior
+    from synth.api import generate
+    from synth.config import GenerateConfig
+
+    n = 10
+    generate(GenerateConfig("indoor", frames=n, seed=5, width=320, height=240, preset="fast"), tmp_path / "seq",
+             progress=False)
+    seq = BlendslamSequence(tmp_path / "seq")
+    G = seq.groundtruth_poses()
+    traj = {}
+    for icp in ("open3d", "projective"):
+        slam = MonoEMGS(MonoEMConfig(buffer_size=3, input_stride=1, map_every=1, fine_icp=icp), seq.camera,
+                        make_prior("simulated:clean"))
+        slam.initialize([seq[0], seq[1], seq[2]])
+        res = [slam.step(seq[i]) for i in range(3, n)]
+        assert all(r.status == "tracked" and r.fitness >= 0.3 for r in res), (icp, [(r.status, r.fitness) for r in res])
+        traj[icp] = np.stack([slam.poses[i][:3, 3] for i in range(n)])
+    truth = np.stack([(np.linalg.inv(G[0]) @ G[i])[:3, 3] for i in range(n)])
+    for icp, P in traj.items():
+        assert np.abs(P - truth).max() < 0.01, (icp, np.abs(P - truth).max())
+    assert np.abs(traj["projective"] - traj["open3d"]).max() < 0.01
+    with pytest.raises(Exception, match="fine_icp"):
+        MonoEMConfig(fine_icp="kdtree")

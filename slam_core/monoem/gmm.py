@@ -16,20 +16,20 @@ CHI2_3_99 = 11.34
 
 
 def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Lloyd's k-means: each point assigned to its nearest centre by a KD-tree over the centres (exact, in
-    float64; 4x faster than chunked all-pairs distances at 77k points and 600 centres). Returns (centres
-    [k, 3], labels [N])."""
-    P = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
+    """Lloyd's k-means in torch (chunked distances). Returns (centres [k, 3], labels [N])."""
+    X = torch.from_numpy(np.ascontiguousarray(points, np.float32))
     g = torch.Generator().manual_seed(seed)
-    k = max(1, min(k, len(P)))
-    C = P[torch.randperm(len(P), generator=g)[:k].numpy()].copy()
-    labels = np.zeros(len(P), np.int64)
+    k = max(1, min(k, len(X)))
+    C = X[torch.randperm(len(X), generator=g)[:k]].clone()
+    labels = torch.zeros(len(X), dtype=torch.long)
     for _ in range(iters):
-        labels = cKDTree(C).query(P, k=1)[1]
-        cnt = np.bincount(labels, minlength=k)
-        sums = np.stack([np.bincount(labels, P[:, c], minlength=k) for c in range(3)], 1)
-        C = np.where(cnt[:, None] == 0, C, sums / np.maximum(cnt, 1)[:, None])  # an empty cluster keeps its centre
-    return C, labels
+        for s in range(0, len(X), 65536):
+            labels[s:s + 65536] = torch.cdist(X[s:s + 65536], C).argmin(1)
+        sums = torch.zeros_like(C).index_add_(0, labels, X)
+        cnt = torch.bincount(labels, minlength=k).float()
+        empty = cnt == 0
+        C = torch.where(empty[:, None], C, sums / cnt.clamp(min=1)[:, None])
+    return C.numpy().astype(np.float64), labels.numpy()
 
 
 def _cov_to_scale_rot(S: np.ndarray, min_scale: float) -> tuple[np.ndarray, np.ndarray]:

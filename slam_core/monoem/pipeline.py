@@ -23,13 +23,11 @@ from slam_core.slam.results import FrameResult, FrameStatus
 def _robust_sim3(src, dst, iters=3, with_scale=True):
     """Umeyama Sim(3) (SE(3), s = 1, without ``with_scale``) on pixel-aligned point pairs with trimming of the
     worst 20% (flying pixels)."""
-    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
-    keep = slice(None)
+    keep = np.ones(len(src), bool)
     for _ in range(iters):
         R, t, s = umeyama(src[keep], dst[keep], with_scale=with_scale)
-        e = src @ (s * R).T + t - dst
-        r2 = np.einsum("ij,ij->i", e, e)  # squared: the same order, so the same 80% kept
-        keep = r2 <= np.percentile(r2, 80)
+        r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
+        keep = r <= np.percentile(r, 80)
     return R, t, s
 
 
@@ -261,8 +259,8 @@ class MonoEMGS:
 
     def _fine_icp(self, src: PointSet, target: PointSet, S_w_c):
         """Coloured ICP of the frame's points (placed by ``S_w_c``) against the submap's surface samples:
-        ``fine_icp = "projective"`` associates by projecting into the samples z-buffered in the frame's
-        camera (no KD-tree), "open3d" by Open3D's KD-tree search over voxel-downsampled clouds."""
+        ``fine_icp = "open3d"`` (the default) by Open3D's KD-tree search over voxel-downsampled clouds,
+        "projective" by projecting into the samples binned in the frame's camera (no KD-tree)."""
         cfg = self.cfg
         if cfg.fine_icp == "open3d":
             return _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
