@@ -1,10 +1,10 @@
 """MonoEM-GS per-stage time and memory at 320x240 on a generated hand-held indoor sequence.
 
-    python benchmarks/monoem_speed.py [--data SEQ] [--frames 40] [--fine-icp projective,open3d]
+    python benchmarks/monoem_speed.py [--data SEQ] [--frames 40] [--fine-icp open3d,projective]
 
 Without --data a 40-frame 320x240 sequence is generated first (fast render preset; the prior is the
 simulated `mapanything` profile either way). Each ``--fine-icp`` variant (tracking's coloured ICP: the
-default projective association, and Open3D's KD-tree one as the baseline) runs on the same frames in this
+default, Open3D's KD-tree one, and the opt-in projective association) runs on the same frames in this
 process, one after the other. Prints a table of ms per frame by stage; the last line is JSON with, per
 variant, backend_ms_per_frame (everything but the prior), ms_per_frame and the stages, and the first
 variant's figures at the top level; peak_rss_mb is the process's peak over all variants.
@@ -27,7 +27,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=None)
     ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--fine-icp", default="projective,open3d", help="comma-separated fine_icp variants")
+    ap.add_argument("--fine-icp", default="open3d,projective",
+                    help="comma-separated fine_icp variants (the first: the top-level figures)")
     a = ap.parse_args()
     from slam_core.monoem.config import MonoEMConfig
     from slam_core.monoem.run import run_monoem

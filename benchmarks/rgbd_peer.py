@@ -1,7 +1,7 @@
 """MonoEM-GS with the sensor prior against Open3D's frame-to-model RGB-D SLAM, same frames, one run.
 
     python benchmarks/rgbd_peer.py [--data ../shared/data/7scenes-redkitchen-150-199] [--voxel 0.01]
-                                   [--fine-icp projective,open3d]
+                                   [--fine-icp open3d,projective]
 
 Both systems get the same 50 real 7-Scenes frames (depth in mm, K = 585 / 320 / 240); ATE is the
 SE(3)-aligned RMSE against the reference poses. MonoEM-GS runs with the scale held (the default with a
@@ -62,7 +62,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "7scenes-redkitchen-150-199"))
     ap.add_argument("--voxel", type=float, default=0.01)
-    ap.add_argument("--fine-icp", default="projective,open3d",
+    ap.add_argument("--fine-icp", default="open3d,projective",
                     help="tracking's coloured ICP variants (comma-separated) run with the scale held; the first also "
                          "with the scale estimated")
     a = ap.parse_args()
