@@ -66,8 +66,8 @@ class MonoEMConfig(SLAMConfig):
     icp_voxels: tuple = (0.04, 0.02)
     icp_iterations: tuple = (30, 20)
     fine_icp: str = "open3d"       # tracking's coloured ICP: open3d (KD-tree, voxel levels) | projective (correspondences
-    #                                by projection into the submap binned in the frame's camera: ~2x faster, ATE a
-    #                                little worse on the indoor suite, so not the default: docs/monoem.md)
+    #                                by projection into the submap binned in the frame's camera: ~2x faster, worse
+    #                                on the indoor suite, one room failed, so not the default: docs/monoem.md)
     icp_cell: int = 4              # projective: pixels per grid cell of the binned submap
     icp_layers: int = 2            # projective: submap samples kept per cell (nearest the camera first)
     min_fitness: float = 0.3       # coloured-ICP fitness below this: tracking lost
