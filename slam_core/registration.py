@@ -11,6 +11,7 @@ import numpy as np
 
 from slam_core.camera import PinholeCamera
 from slam_core.errors import BlendslamError
+from slam_core.geometry.poses import transform_points
 
 
 class RegistrationError(BlendslamError):
@@ -179,6 +180,15 @@ def _intensity(colors: np.ndarray) -> np.ndarray:
     return np.asarray(colors, np.float64).mean(1)
 
 
+def _grid_cells(camera: PinholeCamera, S_cam_world: np.ndarray, cell: int, pts: np.ndarray):
+    """World points -> (grid row, grid column, in front of the camera, depth) in ``cell``-pixel cells."""
+    uv, z = camera.project(transform_points(S_cam_world, pts))
+    front = z > 1e-6
+    uv = np.where(front[:, None], uv, -1e9)  # behind the camera: outside every grid
+    return (np.floor((uv[:, 1] + 0.5) / cell).astype(np.int64), np.floor((uv[:, 0] + 0.5) / cell).astype(np.int64),
+            front, z)
+
+
 @dataclass
 class ProjectiveTarget:
     """A target point set binned into the image grid of one camera (``cell`` x ``cell`` pixels per grid
@@ -198,6 +208,9 @@ class ProjectiveTarget:
     intensity: np.ndarray  # [Hc, Wc, L]
     gradient: np.ndarray   # [Hc, Wc, L, 3], tangent to the normal
     valid: np.ndarray      # [Hc, Wc, L] bool
+    candidates: np.ndarray  # [Hc * Wc + 1, 9 L]: per cell the valid slots of the 3 x 3 cells around it, -1 padded
+    #                         (the last row, all -1, for points outside the grid)
+    points32: tuple         # the points' x, y, z as float32 [Hc * Wc * L + 1], the last entry far away (slot -1)
 
     @classmethod
     def build(cls, target: PointSet, camera: PinholeCamera, S_cam_world: np.ndarray, cell: int = 4,
@@ -207,12 +220,7 @@ class ProjectiveTarget:
         _check(target, target, need_normals=True, need_colors=True)
         hc, wc, L = -(-camera.height // cell), -(-camera.width // cell), layers
         S = np.asarray(S_cam_world, np.float64)
-        pc = target.points @ S[:3, :3].T + S[:3, 3]
-        z = pc[:, 2]
-        front = z > 1e-6
-        zs = np.where(front, z, 1.0)
-        u, v = camera.fx * pc[:, 0] / zs + camera.cx, camera.fy * pc[:, 1] / zs + camera.cy
-        cu, cv = np.floor((u + 0.5) / cell).astype(np.int64), np.floor((v + 0.5) / cell).astype(np.int64)
+        cv, cu, front, z = _grid_cells(camera, S, cell, target.points)
         ok = np.nonzero(front & (cu >= 0) & (cu < wc) & (cv >= 0) & (cv < hc))[0]
         lin = cv[ok] * wc + cu[ok]
         order = np.lexsort((z[ok], lin))
@@ -232,63 +240,46 @@ class ProjectiveTarget:
         P, N, intensity, valid, reach = (P.reshape(*shape, 3), N.reshape(*shape, 3), intensity.reshape(shape),
                                          valid.reshape(shape), reach.reshape(shape))
         grad = _tangent_gradients(P, N, intensity, valid, reach)
-        return cls(camera, S, cell, P, N, intensity, grad, valid)
+        pts32 = tuple(np.append(P[..., a].ravel(), 1e6).astype(np.float32) for a in range(3))
+        return cls(camera, S, cell, P, N, intensity, grad, valid, _candidate_slots(valid), pts32)
 
     def __len__(self):
         return int(self.valid.sum())
 
-    def cells_of(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The grid cell (row, column) each world point projects into, and whether it lies in front."""
-        S, cam = self.S_cam_world, self.camera
-        pc = pts @ S[:3, :3].T + S[:3, 3]
-        z = pc[:, 2]
-        front = z > 1e-6
-        zs = np.where(front, z, 1.0)
-        u, v = cam.fx * pc[:, 0] / zs + cam.cx, cam.fy * pc[:, 1] / zs + cam.cy
-        return (np.floor((v + 0.5) / self.cell).astype(np.int64), np.floor((u + 0.5) / self.cell).astype(np.int64),
-                front)
-
-    def nearest(self, pts: np.ndarray, search: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """For each world point the nearest (3D) target point among the cells within ``search`` cells of the
-        one it projects into: (flat slot index or -1, distance; inf where none)."""
+    def nearest(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each world point the nearest (3D) target point among the 3 x 3 cells around the one it projects
+        into: (flat slot index or -1, distance; inf where none)."""
         hc, wc, _ = self.valid.shape
-        cv, cu, front = self.cells_of(pts)
+        cv, cu, front, _ = _grid_cells(self.camera, self.S_cam_world, self.cell, pts)
         inside = front & (cv >= 0) & (cv < hc) & (cu >= 0) & (cu < wc)
-        table = self._neighbour_table(search)                       # [cells + 1, k]: -1 = none; the last row none
-        cand = table[np.where(inside, cv * wc + cu, hc * wc)]       # [N, k]
+        cand = self.candidates[np.where(inside, cv * wc + cu, hc * wc)]  # [N, 9 L]
         d2 = None
-        for axis, Pa in enumerate(self._points32):  # per axis (a reduction over a length-3 axis is slow in numpy)
+        for axis, Pa in enumerate(self.points32):  # per axis (a reduction over a length-3 axis is slow in numpy)
             da = Pa[cand] - pts[:, axis, None].astype(np.float32)  # entry -1 of Pa: far away
             d2 = da * da if d2 is None else d2 + da * da
         j = np.argmin(d2, axis=1)
         best = np.take_along_axis(cand, j[:, None], 1)[:, 0]
         dist = np.sqrt(np.take_along_axis(d2, j[:, None], 1)[:, 0].astype(np.float64))
-        none = best < 0
-        dist[none] = np.inf
+        dist[best < 0] = np.inf
         return best, dist
 
-    def _neighbour_table(self, search: int) -> np.ndarray:
-        """Per cell the flat slot indices of the valid points within ``search`` cells (-1 padding), one extra
-        row of -1 for points outside the grid; and the points as float32 with a far-away entry at -1."""
-        cached = getattr(self, "_table", None)
-        if cached is not None and cached[0] == search:
-            return cached[1]
-        hc, wc, L = self.valid.shape
-        r, c = np.mgrid[0:hc, 0:wc]
-        flat_valid = self.valid.ravel()
-        cols = []
-        for dv in range(-search, search + 1):
-            for du in range(-search, search + 1):
-                rr, cc = r + dv, c + du
-                ok = ((rr >= 0) & (rr < hc) & (cc >= 0) & (cc < wc)).ravel()
-                cell = np.where(ok, (rr * wc + cc).ravel(), 0)
-                for layer in range(L):
-                    slot = cell * L + layer
-                    cols.append(np.where(ok & flat_valid[slot], slot, -1))
-        table = np.concatenate([np.stack(cols, 1), np.full((1, len(cols)), -1)]).astype(np.int64)
-        self._table = (search, table)
-        self._points32 = tuple(np.append(self.points[..., a].ravel(), 1e6).astype(np.float32) for a in range(3))
-        return table
+
+def _candidate_slots(valid: np.ndarray) -> np.ndarray:
+    """Per grid cell the flat slot indices of the valid points in the 3 x 3 cells around it (-1 padding), and
+    one extra row of -1 for points outside the grid."""
+    hc, wc, L = valid.shape
+    r, c = np.mgrid[0:hc, 0:wc]
+    flat_valid = valid.ravel()
+    cols = []
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            rr, cc = r + dv, c + du
+            ok = ((rr >= 0) & (rr < hc) & (cc >= 0) & (cc < wc)).ravel()
+            cell = np.where(ok, (rr * wc + cc).ravel(), 0)
+            for layer in range(L):
+                slot = cell * L + layer
+                cols.append(np.where(ok & flat_valid[slot], slot, -1))
+    return np.concatenate([np.stack(cols, 1), np.full((1, len(cols)), -1)]).astype(np.int64)
 
 
 def _tangent_gradients(P, N, intensity, valid, radius):
@@ -325,16 +316,8 @@ def _tangent_gradients(P, N, intensity, valid, radius):
     return g - np.sum(g * N, axis=-1, keepdims=True) * N
 
 
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * (K @ K)
-
-
 def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04, 0.02), iterations=(30, 20),
-                           init: np.ndarray | None = None, lambda_geometric: float = 0.968, search: int = 1,
+                           init: np.ndarray | None = None, lambda_geometric: float = 0.968,
                            min_step: float = 1e-4) -> RegistrationResult:
     """Coloured ICP (Park et al. 2017: point-to-plane plus the intensity term of the target's tangent-plane
     colour gradient, weights lambda and 1 - lambda, Gauss-Newton on SE(3)) with correspondences found by
@@ -344,7 +327,8 @@ def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04
     the voxel. A level stops after an update below ``min_step`` (radians and metres) or, as Open3D's, when
     fitness and RMSE change by < 1e-6. ``fitness``: the fraction of the (downsampled) source points with a
     correspondence at the last level."""
-    _check(src, PointSet(np.zeros((3, 3)), np.zeros((3, 3))), need_normals=False)
+    if len(src) < 3:
+        raise RegistrationError(f"registration needs at least 3 points (source {len(src)})")
     if src.colors is None:
         raise RegistrationError("coloured ICP needs colours on both point sets")
     if len(target) < 10:
@@ -353,11 +337,13 @@ def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04
     flatP, flatN = target.points.reshape(-1, 3), target.normals.reshape(-1, 3)
     flatI, flatG = target.intensity.ravel(), target.gradient.reshape(-1, 3)
     wg, wc = np.sqrt(lambda_geometric), np.sqrt(1.0 - lambda_geometric)
+    import cv2
+
     fitness = rmse = None
 
     def associate(X, max_d):
-        p = X @ T[:3, :3].T + T[:3, 3]
-        idx, dist = target.nearest(p, search)
+        p = transform_points(T, X)
+        idx, dist = target.nearest(p)
         c = dist < max_d
         return p, idx, c, float(c.mean()), float(np.sqrt(np.mean(dist[c] ** 2))) if c.any() else 0.0
 
@@ -390,7 +376,7 @@ def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04
             except np.linalg.LinAlgError:
                 raise RegistrationError("projective coloured ICP: singular normal equations") from None
             D = np.eye(4)
-            D[:3, :3], D[:3, 3] = _rodrigues(xi[:3]), xi[3:]
+            D[:3, :3], D[:3, 3] = cv2.Rodrigues(xi[:3])[0], xi[3:]
             T = D @ T
             before = (fitness, rmse)
             p, idx, c, fitness, rmse = associate(X, max_d)
