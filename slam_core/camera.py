@@ -84,10 +84,16 @@ class PinholeCamera:
         uv = np.asarray(uv)
         return np.stack([(uv[..., 0] - self.cx) / self.fx * z, (uv[..., 1] - self.cy) / self.fy * z, z], axis=-1)
 
-    def backproject_depth(self, depth: np.ndarray) -> np.ndarray:
-        """Planar depth z [H, W] -> camera-frame points [H, W, 3] (z = depth; invalid pixels give 0)."""
-        u, v = self.pixel_grid()
-        return self.unproject(np.stack([u, v], axis=-1), np.asarray(depth, dtype=np.float64))
+    def backproject_depth(self, depth: np.ndarray, dtype=np.float64) -> np.ndarray:
+        """Planar depth z [H, W] -> camera-frame points [H, W, 3] (z = depth; invalid pixels give 0),
+        computed in float64 and stored as ``dtype`` (the values :meth:`unproject` gives at the pixel
+        centres, from one ray coordinate per column and per row)."""
+        z = np.asarray(depth, dtype=np.float64)
+        out = np.empty(z.shape + (3,), dtype)
+        np.multiply((np.arange(self.width, dtype=np.float64) - self.cx) / self.fx, z, out=out[..., 0])
+        np.multiply(((np.arange(self.height, dtype=np.float64) - self.cy) / self.fy)[:, None], z, out=out[..., 1])
+        out[..., 2] = z
+        return out
 
     def project(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame points [..., 3] -> pixels [..., 2] and depth z [...] (no visibility test)."""

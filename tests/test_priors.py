@@ -280,3 +280,45 @@ def test_simulated_batch_is_made_lazily_with_the_same_outputs():
     assert made == [2]                                   # made once, on first read
     with pytest.raises(PriorError, match="empty"):      # and checked when made
         frames_lazy[1]
+
+
+def test_noise_terms_equal_their_direct_forms():
+    """The simulated prior's fast forms give the direct ones' values: the separable plane waves of the smooth
+    field (cos(a + b) = cos a cos b - sin a sin b) to rounding, the edge-only flying-pixel mix and the
+    per-row / per-column backprojection exactly."""
+    from slam_core.priors.simulated import SimulatedPrior, _smooth_field
+
+    h, w = 48, 64
+    r1, r2 = np.random.default_rng(7), np.random.default_rng(7)
+    y, x = np.mgrid[0:h, 0:w]
+    direct = np.zeros((h, w))
+    for _ in range(4):
+        kx, ky = r2.uniform(0.3, 1.5) / w, r2.uniform(0.3, 1.5) / h
+        direct += np.cos(2 * np.pi * (kx * x * r2.choice([-1, 1]) + ky * y) + r2.uniform(0, 2 * np.pi))
+    direct /= 4
+    fast = _smooth_field(r1, h, w)
+    np.testing.assert_allclose(fast, direct, rtol=0, atol=1e-12)
+    assert fast.std() > 0.1 and r1.random() == r2.random()  # a real field, and the stream left where it was
+
+    z = np.full((h, w), 2.0)
+    z[:, 30:] = 3.0          # a vertical edge (jumps to the left neighbour)
+    z[20:, :10] = 1.0        # a horizontal one (jumps to the one above)
+    z[20:, 30:] = 1.05       # both meet at (20, 30)
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    gx, gy = np.zeros_like(z, bool), np.zeros_like(z, bool)
+    gx[:, 1:] = np.abs(np.diff(z, axis=1)) / np.minimum(z[:, 1:], z[:, :-1]) > 0.05
+    gy[1:] = np.abs(np.diff(z, axis=0)) / np.minimum(z[1:], z[:-1]) > 0.05
+    edge = (gx | gy) & (r2.random(z.shape) < 0.5)
+    t = r2.uniform(0.2, 0.8, z.shape)
+    other = np.where(gx, np.roll(z, 1, axis=1), np.roll(z, 1, axis=0))
+    ref = np.where(edge, t * z + (1 - t) * other, z)
+    out = SimulatedPrior._flying(r1, z, 0.5)
+    assert edge.sum() > 20 and np.array_equal(out, ref) and r1.random() == r2.random()
+    assert (out[edge] > np.minimum(z, other)[edge]).all() and (out[edge] < np.maximum(z, other)[edge]).all()
+
+    cam = PinholeCamera(w, h, 50.0, 52.0, 31.2, 23.7)
+    d = np.random.default_rng(0).uniform(0.5, 4.0, (h, w)).astype(np.float32)
+    u, v = cam.pixel_grid()
+    ref = cam.unproject(np.stack([u, v], -1), d.astype(np.float64))
+    assert np.array_equal(cam.backproject_depth(d), ref)
+    assert np.array_equal(cam.backproject_depth(d, np.float32), ref.astype(np.float32))

@@ -25,6 +25,6 @@ class SensorPrior(GeometryPrior):
             d = np.where(np.isfinite(f.depth), f.depth, 0).astype(np.float32)
             if self.max_depth > 0:
                 d = np.where(d <= self.max_depth, d, 0).astype(np.float32)
-            out.append(PriorFrame(f.index, f.camera.backproject_depth(d).astype(np.float32), d,
+            out.append(PriorFrame(f.index, f.camera.backproject_depth(d, np.float32), d,
                                   (d > 0).astype(np.float32)))
         return PriorBatch(out).check()

@@ -92,13 +92,24 @@ PROFILES = {
 
 
 def _smooth_field(rng, h, w, n=4, periods=(0.3, 1.5)):
-    """Zero-mean field in about [-1, 1] from ``n`` random low-frequency cosines (``periods`` across)."""
-    y, x = np.mgrid[0:h, 0:w]
+    """Zero-mean field in about [-1, 1] from ``n`` random low-frequency cosines (``periods`` across).
+
+    Each plane wave cos(a(x) + b(y)) is evaluated separably, cos a cos b - sin a sin b, from one cosine and
+    sine per column and per row (the image's H x W cosines were most of the prior's time)."""
+    x, y = np.arange(w), np.arange(h)
     f = np.zeros((h, w))
+    t1, t2 = np.empty((h, w)), np.empty((h, w))
     for _ in range(n):
         kx, ky = rng.uniform(*periods) / w, rng.uniform(*periods) / h
-        f += np.cos(2 * np.pi * (kx * x * rng.choice([-1, 1]) + ky * y) + rng.uniform(0, 2 * np.pi))
-    return f / n
+        sx = rng.choice([-1, 1])
+        a = 2 * np.pi * (kx * x * sx) + rng.uniform(0, 2 * np.pi)
+        b = 2 * np.pi * (ky * y)
+        np.multiply(np.cos(b)[:, None], np.cos(a), out=t1)
+        np.multiply(np.sin(b)[:, None], np.sin(a), out=t2)
+        np.subtract(t1, t2, out=t1)
+        f += t1
+    f /= n
+    return f
 
 
 def _region_error(rng, h, w, frac, err):
@@ -157,57 +168,78 @@ class SimulatedPrior(GeometryPrior):
             s /= float(np.linalg.norm(a.camera.backproject_depth(a.depth)[a.depth > 0], axis=1).mean())
         T_anchor_world = np.linalg.inv(frames[0].T_world_cam)
 
-        def make(k: int) -> PriorFrame:  # frame k of the batch; its randomness is its own (seed, batch, index)
-            f = frames[k]
-            r = self._rng(b, 1, f.index)
-            z_true = f.depth.astype(np.float64)
-            valid = z_true > 0
-            zmax = float(z_true[valid].max()) if valid.any() else 10.0
-            z = np.where(valid, z_true, 2.0 * zmax)
-            h, w = z.shape
-            if p.flying:
-                z = self._flying(r, z, p.flying)
-            if p.warp:
-                z = z * (1.0 + p.warp * _smooth_field(r, h, w))
-            if p.region_frac:
-                z = z * np.exp(_region_error(r, h, w, p.region_frac, p.region_err))
-            if p.noise or p.noise_z2:
-                z = z + r.normal(size=z.shape) * (p.noise * z + p.noise_z2 * z * z)
-            z = np.maximum(z, 1e-3)
-            err = np.abs(z - np.where(valid, z_true, z))
-            conf = np.exp(-err / (p.conf_scale * np.maximum(z, 1e-3)))
-            conf = np.clip(conf * (1 + 0.1 * r.normal(size=conf.shape)), 0.0, 1.0)
-            conf = np.where(valid, np.maximum(conf, 1e-3), 0.05)
-            depth = (s * z).astype(np.float32)
-            pts = f.camera.backproject_depth(depth).astype(np.float32)
-            T = T_anchor_world @ f.T_world_cam
-            if k > 0 and (p.pose_rot_deg or p.pose_trans):
-                T = T @ _small_pose(r, p.pose_rot_deg, p.pose_trans)
-            T = T.copy()
-            T[:3, 3] *= s
-            return PriorFrame(f.index, pts, depth, conf.astype(np.float32), T)
+        def make(k: int) -> PriorFrame:
+            return self._frame(frames[k], k == 0, b, s, T_anchor_world)
 
         matches = {(a, c): self._matches(self._rng(b, 2, frames[a].index, frames[c].index), frames[a], frames[c])
                    for a, c in pairs}
         return PriorBatch(LazyFrames(len(frames), make), matches).check()
 
+    def _frame(self, f, first: bool, b: int, s: float, T_anchor_world) -> PriorFrame:
+        """Frame ``f``'s prediction in batch ``b`` (scale ``s``); its randomness is its own (seed, batch, index)."""
+        p = self.p
+        r = self._rng(b, 1, f.index)
+        z_true = f.depth.astype(np.float64)
+        valid = z_true > 0
+        zmax = float(z_true[valid].max()) if valid.any() else 10.0
+        z = np.where(valid, z_true, 2.0 * zmax)
+        h, w = z.shape
+        if p.flying:
+            z = self._flying(r, z, p.flying)
+        if p.warp:
+            z = z * (1.0 + p.warp * _smooth_field(r, h, w))
+        if p.region_frac:
+            z = z * np.exp(_region_error(r, h, w, p.region_frac, p.region_err))
+        if p.noise or p.noise_z2:
+            sd = p.noise * z + p.noise_z2 * z * z if p.noise_z2 else p.noise * z
+            z = z + r.normal(size=z.shape) * sd
+        np.maximum(z, 1e-3, out=z)
+        # confidence falls with the error: exp(-|z - z*| / (conf_scale z)), times 1 + 10 % noise (in place)
+        conf = np.where(valid, z_true, z)
+        np.subtract(z, conf, out=conf)
+        np.abs(conf, out=conf)
+        np.divide(conf, p.conf_scale * z, out=conf)
+        np.negative(conf, out=conf)
+        np.exp(conf, out=conf)
+        g = r.normal(size=conf.shape)
+        g *= 0.1
+        g += 1
+        conf *= g
+        np.clip(conf, 0.0, 1.0, out=conf)
+        np.maximum(conf, 1e-3, out=conf)
+        conf[~valid] = 0.05
+        depth = (s * z).astype(np.float32)
+        pts = f.camera.backproject_depth(depth, np.float32)
+        T = T_anchor_world @ f.T_world_cam
+        if not first and (p.pose_rot_deg or p.pose_trans):
+            T = T @ _small_pose(r, p.pose_rot_deg, p.pose_trans)
+        T = T.copy()
+        T[:3, 3] *= s
+        return PriorFrame(f.index, pts, depth, conf.astype(np.float32), T)
+
     @staticmethod
     def _flying(r, z, frac):
-        """Mix depths across discontinuities for a fraction of the edge pixels."""
-        gx = np.zeros_like(z, bool)
-        gy = np.zeros_like(z, bool)
-        rel_x = np.abs(np.diff(z, axis=1)) / np.minimum(z[:, 1:], z[:, :-1])
-        rel_y = np.abs(np.diff(z, axis=0)) / np.minimum(z[1:], z[:-1])
-        gx[:, 1:] = rel_x > 0.05
-        gy[1:] = rel_y > 0.05
-        edge = (gx | gy) & (r.random(z.shape) < frac)
+        """Mix depths across discontinuities for a fraction of the edge pixels (with the pixel to the left
+        where the jump is horizontal, else the one above)."""
+        h, w = z.shape
+        gx = np.zeros((h, w), bool)
+        gy = np.zeros((h, w), bool)
+        for g, a, b in ((gx[:, 1:], z[:, 1:], z[:, :-1]), (gy[1:], z[1:], z[:-1])):
+            jump, near = np.subtract(a, b), np.minimum(a, b)  # |jump| / nearer depth > 5 %, in two buffers
+            np.abs(jump, out=jump)
+            np.divide(jump, near, out=jump)
+            np.greater(jump, 0.05, out=g)
+        edge = r.random(z.shape) < frac
+        edge &= gx | gy
         if not edge.any():
             return z
-        left = np.roll(z, 1, axis=1)
-        up = np.roll(z, 1, axis=0)
-        other = np.where(gx, left, up)
-        t = r.uniform(0.2, 0.8, z.shape)
-        return np.where(edge, t * z + (1 - t) * other, z)
+        t = r.uniform(0.2, 0.8, z.shape)  # drawn for every pixel: the stream the later terms draw from stays put
+        i, j = np.nonzero(edge)
+        left = gx[i, j]
+        other = np.where(left, z[i, j - 1], z[i - 1, j])
+        out = z.copy()
+        out[i, j] = t[i, j] * z[i, j] + (1 - t[i, j]) * other
+        return out
 
     def _matches(self, r, fa, fb) -> Matches:
         p = self.p
