@@ -31,6 +31,8 @@ class FeatureMap:
     stride: float
     offset: float
 
+    CHUNK = 512  # points per block of sample()
+
     def sample(self, uv: np.ndarray) -> np.ndarray:
         """Bilinear features at pixels uv [M, 2] -> [M, D] (re-normalised)."""
         uv = np.asarray(uv, np.float64)
@@ -42,13 +44,22 @@ class FeatureMap:
         a, b = (x - x0)[:, None], (y - y0)[:, None]
         g = self.grid.reshape(h * w, -1)
         a, b = a.astype(np.float32), b.astype(np.float32)
-        f = np.take(g, y0 * w + x0, axis=0)
-        f *= (1 - a) * (1 - b)
-        for idx, wt in ((y0 * w + x1, a * (1 - b)), (y1 * w + x0, (1 - a) * b), (y1 * w + x1, a * b)):
-            corner = g[idx]
-            corner *= wt  # in place: one [M, D] temporary per corner, not two
-            f += corner
-        return (f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+        corners = ((y0 * w + x0, (1 - a) * (1 - b)), (y0 * w + x1, a * (1 - b)), (y1 * w + x0, (1 - a) * b),
+                   (y1 * w + x1, a * b))
+        out = np.empty((len(uv), g.shape[1]), g.dtype)
+        tmp = np.empty((min(len(uv), self.CHUNK), g.shape[1]), g.dtype)
+        for c0 in range(0, len(uv), self.CHUNK):  # row blocks that stay in cache (the same values as whole arrays)
+            c1 = min(c0 + self.CHUNK, len(uv))
+            f, t = out[c0:c1], tmp[:c1 - c0]
+            for k, (idx, wt) in enumerate(corners):
+                np.take(g, idx[c0:c1], axis=0, out=f if k == 0 else t, mode="clip")  # in range: no buffer
+                if k == 0:
+                    f *= wt[c0:c1]
+                else:
+                    t *= wt[c0:c1]
+                    f += t
+            f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+        return out.astype(np.float32, copy=False)
 
 
 _TEXT_MODEL = None

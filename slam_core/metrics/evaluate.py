@@ -201,7 +201,7 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
                 cls_rep = np.tile(surf.class_ids.numpy(), 9)
                 G_seen = gt[0] if gt[3] is None else gt[0][gt[3]]
                 cls_seen = gt[2] if gt[3] is None else gt[2][gt[3]]
-                _, j = cKDTree(P[labelled]).query(G_seen)  # each seen GT point takes its nearest Gaussian's class
+                _, j = cKDTree(P[labelled]).query(G_seen, workers=-1)  # each seen GT point takes its nearest Gaussian's class
                 res.update(semantic_metrics(cls_rep[labelled][j], cls_seen))
         # held-out frames rendered from the estimated poses
         import torch

@@ -20,8 +20,8 @@ def reconstruction_metrics(rec: np.ndarray, gt: np.ndarray, rec_normals: np.ndar
     gt_c = gt if complete_mask is None else gt[complete_mask]
     if len(rec) == 0 or len(gt_c) == 0:
         raise ValueError(f"reconstruction metrics need points on both sides (rec {len(rec)}, gt {len(gt_c)})")
-    d_rg, i_rg = cKDTree(gt).query(rec)
-    d_gr, i_gr = cKDTree(rec).query(gt_c)
+    d_rg, i_rg = cKDTree(gt).query(rec, workers=-1)
+    d_gr, i_gr = cKDTree(rec).query(gt_c, workers=-1)
     out = {"accuracy_m": float(d_rg.mean()), "completion_m": float(d_gr.mean()),
            "chamfer_m": float(0.5 * (d_rg.mean() + d_gr.mean())), "n_rec": int(len(rec)), "n_gt": int(len(gt_c))}
     for t in thresholds:

@@ -110,7 +110,7 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
 
     mu = gm.means.double().numpy()
     k = min(params.em_knn, len(gm))
-    _, nn = cKDTree(mu).query(obs.pts, k=k)
+    _, nn = cKDTree(mu).query(obs.pts, k=k, workers=-1)  # queries are independent: any thread count, same result
     nn = nn.reshape(n, k)
     # only the candidates' rows are read (and only the touched ones written back): no whole-map copies
     cand = np.unique(nn)
@@ -132,8 +132,8 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
         fo = np.asarray(obs.feats, np.float32)
         pi, pc = np.nonzero(gate)
         fcos = np.zeros(gate.shape, np.float32)
-        for a in range(0, len(pi), 16384):  # in chunks: [chunk, D] temporaries, not [pairs, D]
-            i, c = pi[a:a + 16384], pc[a:a + 16384]
+        for a in range(0, len(pi), 1024):  # in chunks that stay in cache: [chunk, D] temporaries, not [pairs, D]
+            i, c = pi[a:a + 1024], pc[a:a + 1024]
             fcos[i, c] = np.einsum("nd,nd->n", fo[i], F[nn[i, c]])
         score = score + params.w_feature * fcos
     score = np.where(gate, score, -np.inf)

@@ -42,7 +42,7 @@ def knn_scales(points: np.ndarray, point_size: float, k: int = 3) -> np.ndarray:
 
     if len(points) <= k:
         return np.full(len(points), 0.01)
-    d, _ = cKDTree(points).query(points, k + 1)
+    d, _ = cKDTree(points).query(points, k + 1, workers=-1)
     return np.sqrt(np.maximum((d[:, 1:] ** 2).mean(1) * point_size, 1e-10))
 
 
