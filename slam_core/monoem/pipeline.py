@@ -81,6 +81,8 @@ class MonoEMGS:
         self.events: list[dict] = []
         self.n_frames = 0
         self._feature_s = 0.0  # the feature model's time since the last _tick (booked as "features", not twice)
+        self.refinement: dict = {}  # what refine_poses did (the run summary's)
+        self._refine: dict[int, tuple] = {}  # frame -> (its points in its camera, float32; its Sim(3)): refine_first
 
     # ---------------------------------------------------------------- helpers
     def _tick(self, name, t0):
@@ -118,6 +120,7 @@ class MonoEMGS:
             if obs_all and self.cfg.init_register and self.mode != "naive":
                 T, fit = self._register_initial(obs_f, obs_all, T, f.index)
             self.poses[f.index] = T
+            self._keep_for_refinement(f.index, obs_f, T)
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             if f is frames[0]:  # the anchor's prediction in the world where confident (the scale reference)
                 self.anchor_world = np.where(p.conf.reshape(-1, 1) >= self.cfg.min_conf, self.world_pts[f.index], np.nan)
@@ -233,6 +236,7 @@ class MonoEMGS:
         world = obs_c.transformed(S_final)
         world.z = obs_c.z * scale
         self.poses[frame.index] = T
+        self._keep_for_refinement(frame.index, obs_c, S_final)
         self.world_pts[frame.index] = transform_points(S_final, pc.pts_cam.reshape(-1, 3))
         stats = {"scale": scale}
         if s_anchor is not None:
@@ -285,9 +289,53 @@ class MonoEMGS:
         """The map as it stands (a live view's snapshot; the baselines' appended points come at finalize)."""
         return self.map
 
+    def _keep_for_refinement(self, index: int, obs, S) -> None:
+        n = self.cfg.refine_first
+        if self.mode == "full" and len(self._refine) < n:  # the first n frames taken (the initial ones first)
+            self._refine[index] = (obs.pts.astype(np.float32), obs.normals.astype(np.float32),
+                                   obs.colors.astype(np.float32), np.array(S, np.float64))
+
+    def refine_poses(self) -> dict:
+        """``refine_first``: the kept frames' poses re-tracked against the finished map - the same coloured ICP
+        as tracking, from the pose tracking gave, rigid (the frame's scale kept). Early frames were tracked
+        against a map made of the initial frames alone, placed by the prior's noisy poses; the finished map
+        has since been refined by every later frame. A frame whose ICP fails or fits below ``min_fitness``
+        keeps its pose (an event). Returns counts and the corrections' median / largest size."""
+        moved, failed = [], 0
+        by_index = {r.index: r for r in self.results}
+        for index, (P, N, C, S) in sorted(self._refine.items()):
+            R, t = S[:3, :3], S[:3, 3]
+            world = PointSet(P.astype(np.float64) @ R.T + t, N.astype(np.float64) @ R.T, C)  # as tracking placed it
+            lo, hi = world.points.min(0) - self.cfg.submap_margin, world.points.max(0) + self.cfg.submap_margin
+            target = _map_samples(self.map, lo, hi)
+            fit = 0.0
+            if len(target) >= 50:
+                try:
+                    r = self._fine_icp(world, target, S)
+                    D, fit = r.T_target_source, r.fitness
+                except RegistrationError:
+                    fit = 0.0
+            if fit < self.cfg.min_fitness:
+                failed += 1
+                self.events.append({"frame": index, "event": "refine-failed", "reason": f"fitness {fit:.2f}"})
+                continue
+            T, _ = sim3_to_rigid(D @ S)
+            moved.append(float(np.linalg.norm(T[:3, 3] - self.poses[index][:3, 3])))
+            self.poses[index] = T
+            if index in by_index:
+                by_index[index].T_world_cam = T
+        self._refine.clear()
+        return {"refined": len(moved), "refine_failed": failed,
+                "refine_move_median_m": float(np.median(moved)) if moved else 0.0,
+                "refine_move_max_m": float(np.max(moved)) if moved else 0.0}
+
     def finalize(self, voxel: float = 0.01) -> GaussianMap:
         """The baselines' maps: every appended point, voxel-downsampled, as small isotropic Gaussians
-        (the initial map's Gaussians are kept)."""
+        (the initial map's Gaussians are kept); the full method's kept frames refined first (``refine_first``)."""
+        if self.mode == "full" and self._refine:
+            t0 = time.perf_counter()
+            self.refinement = self.refine_poses()
+            self._tick("refine", t0)
         if self.mode == "full" or not self._cloud:
             return self.map
         import torch

@@ -75,7 +75,8 @@ SPEC = SystemSpec(
     key="monoem", title="MonoEM-GS", config=MonoEMConfig, build=_build,
     init_indices=lambda cfg, n: [i * cfg.input_stride for i in range(cfg.buffer_size) if i * cfg.input_stride < n],
     min_frames=lambda cfg: cfg.buffer_size + 1, variants=_variants, after=_class_labels,
-    summary=lambda slam: {"init_register_failures": sum(e["event"] == "init-register-failed" for e in slam.events)})
+    summary=lambda slam: {"init_register_failures": sum(e["event"] == "init-register-failed" for e in slam.events),
+                          **slam.refinement})
 
 
 def run_monoem(data, out, cfg: MonoEMConfig, baseline: str | None = None, progress: bool = True,
