@@ -295,3 +295,47 @@ def test_projective_fine_icp_tracks_as_open3ds(tmp_path):
     assert err["open3d"] < 0.03 and err["projective"] < 0.01, err
     with pytest.raises(Exception, match="fine_icp"):
         MonoEMConfig(fine_icp="kdtree")
+
+
+def test_refinement_makes_the_start_consistent_with_the_finished_map(tmp_path):
+    """refine_first: the initial frames carry the prior's pose noise (1 deg, 2 cm: the mapanything profile's, on
+    clean depth) and the first map inherits it; after the last frame, the first n frames re-tracked against the
+    finished map sit where the tracked frames put that map: the trajectory becomes one rigid copy of the truth
+    (the world is the noisy first map's), which an aligned trajectory error sees. Off, nothing moves."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.geometry.lie import umeyama
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors.simulated import NoiseProfile, SimulatedPrior
+    from synth.api import generate
+    from synth.config import GenerateConfig
+
+    n = 12
+    generate(GenerateConfig("indoor", frames=n, seed=5, width=320, height=240, preset="fast"), tmp_path / "seq",
+             progress=False)
+    seq = BlendslamSequence(tmp_path / "seq")
+    G = seq.groundtruth_poses()
+    truth = np.stack([(np.linalg.inv(G[0]) @ G[i])[:3, 3] for i in range(n)])
+
+    def ate(poses):
+        P = np.stack([poses[i][:3, 3] for i in range(n)])
+        R, t, _ = umeyama(P, truth, with_scale=False)
+        return float(np.sqrt(np.mean(np.sum((P @ R.T + t - truth) ** 2, axis=1))))
+
+    out = {}
+    for rf in (0, n):
+        prior = SimulatedPrior("clean", seed=1)
+        prior.p = NoiseProfile(pose_rot_deg=1.0, pose_trans=0.02)
+        slam = MonoEMGS(MonoEMConfig(buffer_size=3, input_stride=1, map_every=1, refine_first=rf), seq.camera, prior)
+        slam.initialize([seq[0], seq[1], seq[2]])
+        for i in range(3, n):
+            assert slam.step(seq[i]).status == "tracked"
+        before = ate(slam.poses)
+        slam.finalize()
+        res = {r.index: r.T_world_cam for r in slam.results}
+        assert all(np.array_equal(res[i], slam.poses[i]) for i in range(n))  # what the run folder gets
+        out[rf] = (before, ate(slam.poses), slam.refinement)
+    assert out[0][0] == out[0][1] and out[0][2] == {}
+    before, after, info = out[n]
+    assert info["refined"] == n and info["refine_failed"] == 0, info
+    # measured: 1.04 cm before (the initial frames 1-2 cm off the rest), 0.03 cm after
+    assert before > 0.006 and after < 0.3 * before, (before, after)

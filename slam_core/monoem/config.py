@@ -76,9 +76,9 @@ class MonoEMConfig(SLAMConfig):
     #                                overlap frame's: 0 = chained frame to frame (the first version), 1 = the anchor
     init_register: bool = False    # the initial frames registered to one another (point-to-plane ICP) from the prior's
     #                                poses (off: on the indoor suite it made seed 3's scale drift worse, docs/monoem.md)
-    refine_first: int = 0          # after the last frame, the first n frames' poses re-tracked (coloured ICP, rigid)
+    refine_first: int = 20         # after the last frame, the first n frames' poses re-tracked (coloured ICP, rigid)
     #                                against the finished map (they were tracked against a young one); 0 = off, at
-    #                                least the sequence's length = every frame
+    #                                least the sequence's length = every frame (indoor suite: docs/monoem.md)
     scale: str = "auto"            # each frame's Sim(3) scale: estimate | hold (SE(3): the prior's scale as it is);
     #                                auto = hold with a metric prior (sensor depth), estimate otherwise
 
