@@ -181,18 +181,24 @@ class SimulatedPrior(GeometryPrior):
         r = self._rng(b, 1, f.index)
         z_true = f.depth.astype(np.float64)
         valid = z_true > 0
-        zmax = float(z_true[valid].max()) if valid.any() else 10.0
+        zmax = float(np.max(z_true, where=valid, initial=0.0)) if valid.any() else 10.0
         z = np.where(valid, z_true, 2.0 * zmax)
         h, w = z.shape
         if p.flying:
             z = self._flying(r, z, p.flying)
+        # z is this function's own array from here on: the terms below update it in place
         if p.warp:
-            z = z * (1.0 + p.warp * _smooth_field(r, h, w))
+            warp = _smooth_field(r, h, w)
+            warp *= p.warp
+            warp += 1.0
+            z *= warp
         if p.region_frac:
-            z = z * np.exp(_region_error(r, h, w, p.region_frac, p.region_err))
+            z *= np.exp(_region_error(r, h, w, p.region_frac, p.region_err))
         if p.noise or p.noise_z2:
             sd = p.noise * z + p.noise_z2 * z * z if p.noise_z2 else p.noise * z
-            z = z + r.normal(size=z.shape) * sd
+            g = r.normal(size=z.shape)
+            g *= sd
+            z += g
         np.maximum(z, 1e-3, out=z)
         # confidence falls with the error: exp(-|z - z*| / (conf_scale z)), times 1 + 10 % noise (in place)
         conf = np.where(valid, z_true, z)
