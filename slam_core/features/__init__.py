@@ -51,13 +51,13 @@ class FeatureMap:
         for c0 in range(0, len(uv), self.CHUNK):  # row blocks that stay in cache (the same values as whole arrays)
             c1 = min(c0 + self.CHUNK, len(uv))
             f, t = out[c0:c1], tmp[:c1 - c0]
-            for k, (idx, wt) in enumerate(corners):
-                np.take(g, idx[c0:c1], axis=0, out=f if k == 0 else t, mode="clip")  # in range: no buffer
-                if k == 0:
-                    f *= wt[c0:c1]
-                else:
-                    t *= wt[c0:c1]
-                    f += t
+            (i0, w0), rest = corners[0], corners[1:]
+            np.take(g, i0[c0:c1], axis=0, out=f, mode="clip")  # indices in range: no buffer
+            f *= w0[c0:c1]
+            for idx, wt in rest:
+                np.take(g, idx[c0:c1], axis=0, out=t, mode="clip")
+                t *= wt[c0:c1]
+                f += t
             f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
         return out.astype(np.float32, copy=False)
 

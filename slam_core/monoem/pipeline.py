@@ -209,17 +209,8 @@ class MonoEMGS:
             return self._lost(frame, "empty prediction after filtering")
         world = obs_c.transformed(S_w_c)
         # fine: coloured ICP of the current points against the local submap
-        lo, hi = world.pts.min(0) - cfg.submap_margin, world.pts.max(0) + cfg.submap_margin
-        target = _map_samples(self.map, lo, hi)
         status = FrameStatus.TRACKED
-        fitness = 0.0
-        D = np.eye(4)
-        if len(target) >= 50:
-            try:
-                r = self._fine_icp(PointSet(world.pts, world.normals, world.colors), target, S_w_c)
-                D, fitness = r.T_target_source, r.fitness
-            except RegistrationError:
-                fitness = 0.0
+        D, fitness = self._fine_icp(PointSet(world.pts, world.normals, world.colors), S_w_c)
         if fitness < cfg.min_fitness:  # relocalise against the whole map
             big = _map_samples(self.map, self.map.means.min(0).values.numpy() - 1, self.map.means.max(0).values.numpy() + 1)
             try:
@@ -261,16 +252,26 @@ class MonoEMGS:
         self.n_frames += 1
         return res
 
-    def _fine_icp(self, src: PointSet, target: PointSet, S_w_c):
-        """Coloured ICP of the frame's points (placed by ``S_w_c``) against the submap's surface samples:
+    def _fine_icp(self, src: PointSet, S_w_c) -> tuple[np.ndarray, float]:
+        """Coloured ICP of the frame's points (placed by ``S_w_c``) against the local submap (the Gaussians whose
+        means lie in the points' bounding box + ``submap_margin``, as surface samples): the correction and its
+        fitness, (identity, 0) where the submap is too small or the ICP finds no overlap.
         ``fine_icp = "open3d"`` (the default) by Open3D's KD-tree search over voxel-downsampled clouds,
         "projective" by projecting into the samples binned in the frame's camera (no KD-tree)."""
         cfg = self.cfg
-        if cfg.fine_icp == "open3d":
-            return _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
-        grid = ProjectiveTarget.build(target, self.camera, inverse_general(S_w_c), cell=cfg.icp_cell,
-                                      layers=cfg.icp_layers)
-        return projective_colored_icp(src, grid, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
+        target = _map_samples(self.map, src.points.min(0) - cfg.submap_margin, src.points.max(0) + cfg.submap_margin)
+        if len(target) < 50:
+            return np.eye(4), 0.0
+        try:
+            if cfg.fine_icp == "open3d":
+                r = _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
+            else:
+                grid = ProjectiveTarget.build(target, self.camera, inverse_general(S_w_c), cell=cfg.icp_cell,
+                                              layers=cfg.icp_layers)
+                r = projective_colored_icp(src, grid, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
+        except RegistrationError:
+            return np.eye(4), 0.0
+        return r.T_target_source, r.fitness
 
     def _naive(self, frame, pc) -> FrameResult:
         T, _ = sim3_to_rigid(pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity())
@@ -304,17 +305,7 @@ class MonoEMGS:
         moved, failed = [], 0
         by_index = {r.index: r for r in self.results}
         for index, (P, N, C, S) in sorted(self._refine.items()):
-            R, t = S[:3, :3], S[:3, 3]
-            world = PointSet(P.astype(np.float64) @ R.T + t, N.astype(np.float64) @ R.T, C)  # as tracking placed it
-            lo, hi = world.points.min(0) - self.cfg.submap_margin, world.points.max(0) + self.cfg.submap_margin
-            target = _map_samples(self.map, lo, hi)
-            fit = 0.0
-            if len(target) >= 50:
-                try:
-                    r = self._fine_icp(world, target, S)
-                    D, fit = r.T_target_source, r.fitness
-                except RegistrationError:
-                    fit = 0.0
+            D, fit = self._fine_icp(PointSet(P, N, C).transformed(S), S)  # placed as tracking placed it
             if fit < self.cfg.min_fitness:
                 failed += 1
                 self.events.append({"frame": index, "event": "refine-failed", "reason": f"fitness {fit:.2f}"})
