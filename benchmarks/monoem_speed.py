@@ -1,6 +1,6 @@
 """MonoEM-GS per-stage time and memory at 320x240 on a generated hand-held indoor sequence.
 
-    python benchmarks/monoem_speed.py [--data SEQ] [--frames 40] [--fine-icp open3d,projective]
+    python benchmarks/monoem_speed.py [--data SEQ] [--frames 40] [--fine-icp native,open3d]
 
 Without --data a 40-frame 320x240 sequence is generated first (fast render preset; the prior is the
 simulated `mapanything` profile either way). Each ``--fine-icp`` variant (tracking's coloured ICP: the
@@ -27,7 +27,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=None)
     ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--fine-icp", default="open3d,projective",
+    ap.add_argument("--fine-icp", default="native,open3d",
                     help="comma-separated fine_icp variants (the first: the top-level figures)")
     a = ap.parse_args()
     from slam_core.monoem.config import MonoEMConfig

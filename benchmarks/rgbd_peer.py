@@ -62,7 +62,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "7scenes-redkitchen-150-199"))
     ap.add_argument("--voxel", type=float, default=0.01)
-    ap.add_argument("--fine-icp", default="open3d,projective",
+    ap.add_argument("--fine-icp", default="native,open3d",
                     help="tracking's coloured ICP variants (comma-separated) run with the scale held; the first also "
                          "with the scale estimated")
     a = ap.parse_args()

@@ -104,12 +104,17 @@ def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.n
 
 
 def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: np.ndarray | None = None,
-                iterations=(30, 20, 14), lambda_geometric: float = 0.968) -> RegistrationResult:
-    """Open3D's coloured ICP (Park et al. 2017), coarse to fine over voxel sizes. Normals the point
-    sets carry are averaged by the downsampling and kept; missing ones are estimated at each level
-    (radius 2 x voxel). Defaults from the MonoEM-GS notes."""
+                iterations=(30, 20, 14), lambda_geometric: float = 0.968, backend: str = "native") -> RegistrationResult:
+    """Coloured ICP (Park et al. 2017), coarse to fine over voxel sizes: at each level both clouds are
+    voxel-downsampled (Open3D), the normals they carry averaged and kept (missing ones estimated, radius
+    2 x voxel), and the level registered with correspondences up to 1.5 x voxel. ``backend``: "native"
+    (the compiled extension's, csrc/icp_cpu.cpp: Open3D's objective and update, grid neighbour search,
+    deterministic on any number of threads) or "open3d" (``registration_colored_icp``). Defaults from the
+    MonoEM-GS notes."""
     import open3d as o3d
 
+    if backend not in ("native", "open3d"):
+        raise ValueError(f"unknown coloured-ICP backend {backend!r} (native, open3d)")
     _check(src, tgt, need_normals=False, need_colors=True)
     reg = o3d.pipelines.registration
     T = np.eye(4) if init is None else np.asarray(init, np.float64)
@@ -123,15 +128,39 @@ def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: n
                 pc.normalize_normals()
             else:
                 pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+        if backend == "native":
+            result = _native_colored_icp(s, t, 1.5 * v, T, it, lambda_geometric)
+            if result is None:
+                raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap (no correspondences "
+                                        f"within {1.5 * v:.3f} m)")
+            T = result.T_target_source
+            continue
         try:
-            result = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
+            r = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
                 lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, it))
         except RuntimeError as e:  # open3d: "No correspondences found" when the clouds do not overlap
             raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap ({str(e).splitlines()[0][:80]})") from None
-        T = np.asarray(result.transformation)
+        T = np.asarray(r.transformation)
+        result = RegistrationResult(T, float(r.fitness), float(r.inlier_rmse))
     if result is None:
         raise RegistrationError("too few points left after voxel downsampling for coloured ICP")
-    return RegistrationResult(T, float(result.fitness), float(result.inlier_rmse))
+    return result
+
+
+def _native_colored_icp(s, t, max_dist: float, T: np.ndarray, iterations: int, lambda_geometric: float):
+    """One level on the compiled extension (Open3D clouds in); None without a single correspondence."""
+    import torch
+
+    from slam_core.raster._ext import load
+
+    f64 = lambda a: torch.from_numpy(np.ascontiguousarray(np.asarray(a), np.float64))  # noqa: E731
+    T_out, stats = load().colored_icp_level(f64(s.points), f64(s.colors), f64(t.points), f64(t.normals),
+                                            f64(t.colors), f64(T), max_dist, int(iterations), float(lambda_geometric),
+                                            1e-6, 1e-6)
+    fitness, rmse, count, _ = stats.tolist()
+    if count == 0:
+        return None
+    return RegistrationResult(T_out.numpy().copy(), float(fitness), float(rmse))
 
 
 @dataclass

@@ -52,6 +52,33 @@ def test_colored_icp_recovers_transform():
         colored_icp(PointSet(src.points), tgt)
 
 
+def test_native_colored_icp_matches_open3d_and_ignores_the_thread_count():
+    """The compiled coloured ICP (grid neighbours, block-ordered sums) against Open3D's on the same levels:
+    the same transformation to a micrometre and the same fitness / RMSE (the objective, the gradients, the
+    step and the stopping rule are Open3D's); bitwise the same result on 1 and 2 threads."""
+    tgt = box_scene(12000).with_normals(radius=0.15)
+    T = known_T(seed=5, rot=0.03, trans=0.03)
+    src = box_scene(9000, seed=6).transformed(np.linalg.inv(T))
+    o3d_r = colored_icp(src, tgt, voxels=(0.08, 0.04), backend="open3d")
+    nat = colored_icp(src, tgt, voxels=(0.08, 0.04), backend="native")
+    np.testing.assert_allclose(nat.T_target_source, T, atol=1e-2)
+    np.testing.assert_allclose(nat.T_target_source, o3d_r.T_target_source, atol=1e-6)
+    assert nat.fitness == pytest.approx(o3d_r.fitness, abs=2e-4) and nat.fitness > 0.8
+    assert nat.inlier_rmse == pytest.approx(o3d_r.inlier_rmse, rel=1e-4)
+    prev = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = colored_icp(src, tgt, voxels=(0.08, 0.04), backend="native")
+    finally:
+        torch.set_num_threads(prev)
+    assert one.T_target_source.tobytes() == nat.T_target_source.tobytes() and one.fitness == nat.fitness
+    far = PointSet(src.points + 10.0, src.normals, src.colors)  # no overlap: a clear error, never a pose
+    with pytest.raises(RegistrationError, match="no overlap"):
+        colored_icp(far, tgt, voxels=(0.08, 0.04), backend="native")
+    with pytest.raises(ValueError, match="backend"):
+        colored_icp(src, tgt, backend="kdtree")
+
+
 def _corner_camera():
     """A 320x240 camera at the box's centre looking into a corner (three faces in view): T_world_cam."""
     d = np.array([1.0, 0.8, 1.2]) / np.linalg.norm([1.0, 0.8, 1.2])

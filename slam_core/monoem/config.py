@@ -65,9 +65,10 @@ class MonoEMConfig(SLAMConfig):
     merge_depth_rel: float = 0.05
     icp_voxels: tuple = (0.04, 0.02)
     icp_iterations: tuple = (30, 20)
-    fine_icp: str = "open3d"       # tracking's coloured ICP: open3d (KD-tree, voxel levels) | projective (correspondences
-    #                                by projection into the submap binned in the frame's camera: ~2x faster, worse
-    #                                on the indoor suite, one room failed, so not the default: docs/monoem.md)
+    fine_icp: str = "native"       # tracking's coloured ICP over voxel levels: native (the compiled extension's: Open3D's
+    #                                objective, grid neighbours, deterministic on all cores) | open3d (Open3D's own,
+    #                                KD-tree, one thread) | projective (correspondences by projection into the submap
+    #                                binned in the frame's camera: worse on the indoor suite, one room failed: docs/monoem.md)
     icp_cell: int = 4              # projective: pixels per grid cell of the binned submap
     icp_layers: int = 2            # projective: submap samples kept per cell (nearest the camera first)
     min_fitness: float = 0.3       # coloured-ICP fitness below this: tracking lost
@@ -86,7 +87,7 @@ class MonoEMConfig(SLAMConfig):
                                  "em_knn", "em_subsample", "gate_chi2", "gate_normal_deg", "point_sigma_rel",
                                  "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel", "icp_cell", "icp_layers")
     UNIT: ClassVar[tuple] = ("anchor_scale", "min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
-    CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold"), "fine_icp": ("projective", "open3d")}
+    CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold"), "fine_icp": ("native", "open3d", "projective")}
 
     def __post_init__(self):
         super().__post_init__()

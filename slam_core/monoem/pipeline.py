@@ -214,7 +214,8 @@ class MonoEMGS:
         if fitness < cfg.min_fitness:  # relocalise against the whole map
             big = _map_samples(self.map, self.map.means.min(0).values.numpy() - 1, self.map.means.max(0).values.numpy() + 1)
             try:
-                r = _colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04))
+                r = _colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04),
+                                 backend="open3d" if cfg.fine_icp == "open3d" else "native")
                 D, fitness = r.T_target_source, r.fitness
                 status = FrameStatus.RELOCALIZED
             except RegistrationError:
@@ -256,15 +257,16 @@ class MonoEMGS:
         """Coloured ICP of the frame's points (placed by ``S_w_c``) against the local submap (the Gaussians whose
         means lie in the points' bounding box + ``submap_margin``, as surface samples): the correction and its
         fitness, (identity, 0) where the submap is too small or the ICP finds no overlap.
-        ``fine_icp = "open3d"`` (the default) by Open3D's KD-tree search over voxel-downsampled clouds,
-        "projective" by projecting into the samples binned in the frame's camera (no KD-tree)."""
+        ``fine_icp = "native"`` (the default) and "open3d" over voxel-downsampled clouds (the compiled extension's
+        grid search / Open3D's KD-tree: the same objective and steps), "projective" by projecting into the samples
+        binned in the frame's camera."""
         cfg = self.cfg
         target = _map_samples(self.map, src.points.min(0) - cfg.submap_margin, src.points.max(0) + cfg.submap_margin)
         if len(target) < 50:
             return np.eye(4), 0.0
         try:
-            if cfg.fine_icp == "open3d":
-                r = _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations)
+            if cfg.fine_icp in ("native", "open3d"):
+                r = _colored_icp(src, target, voxels=cfg.icp_voxels, iterations=cfg.icp_iterations, backend=cfg.fine_icp)
             else:
                 grid = ProjectiveTarget.build(target, self.camera, inverse_general(S_w_c), cell=cfg.icp_cell,
                                               layers=cfg.icp_layers)

@@ -1,7 +1,7 @@
-"""Builds (once, at install time) and loads the C++/OpenMP rasterizer extension.
+"""Builds (once, at install time) and loads the C++/OpenMP extension: the rasterizer and the coloured ICP.
 
 The install step (``make``, or ``python -m slam_core.raster.build`` by hand) compiles
-``csrc/raster_cpu.cpp`` with torch's ``BuildExtension`` through setuptools' own compiler driver: no
+``csrc/raster_cpu.cpp`` and ``csrc/icp_cpu.cpp`` (the coloured ICP :mod:`slam_core.registration` runs) with torch's ``BuildExtension`` through setuptools' own compiler driver: no
 ninja, no JIT. It writes the module and a ``build_info.json`` (torch and Python versions, the
 source's hash, the flags, the CPU architecture) into ``slam_core/raster/_build`` or
 ``$BLENDSLAM_EXT_DIR``.
@@ -32,7 +32,7 @@ from slam_core.errors import BlendslamError
 
 NAME = "blendslam_raster_cpu"
 _HERE = Path(__file__).resolve().parent
-SOURCE = _HERE / "csrc" / "raster_cpu.cpp"
+SOURCES = (_HERE / "csrc" / "raster_cpu.cpp", _HERE / "csrc" / "icp_cpu.cpp")
 INFO = "build_info.json"
 REBUILD = f"{sys.executable} -m slam_core.raster.build"
 _lock = threading.Lock()
@@ -57,7 +57,10 @@ def compile_flags() -> list[str]:
 
 
 def _source_hash() -> str:
-    return hashlib.sha256(SOURCE.read_bytes()).hexdigest()
+    h = hashlib.sha256()
+    for src in SOURCES:
+        h.update(hashlib.sha256(src.read_bytes()).digest())
+    return h.hexdigest()
 
 
 def _expected_info() -> dict:
@@ -84,7 +87,7 @@ def build(verbose: bool = False) -> Path:
     out = build_dir()
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".build-", dir=out) as tmp:
-        ext = CppExtension(NAME, [str(SOURCE)], extra_compile_args=compile_flags(), extra_link_args=["-fopenmp"])
+        ext = CppExtension(NAME, [str(s) for s in SOURCES], extra_compile_args=compile_flags(), extra_link_args=["-fopenmp"])
         dist = Distribution({"name": NAME, "ext_modules": [ext],
                              "cmdclass": {"build_ext": BuildExtension.with_options(use_ninja=False)}})
         cmd = dist.get_command_obj("build_ext")
@@ -128,7 +131,7 @@ def check() -> Path:
             raise ExtensionError(f"the compiled rasterizer in {d} was built for {what} {info.get(key)}, this is "
                                  f"{want[key]}: rebuild with `{REBUILD}`")
     if info.get("source_sha256") != want["source_sha256"]:
-        raise ExtensionError(f"the compiled rasterizer in {d} is older than {SOURCE.name}: rebuild with `{REBUILD}`")
+        raise ExtensionError(f"the compiled rasterizer in {d} is older than {' / '.join(s.name for s in SOURCES)}: rebuild with `{REBUILD}`")
     return path
 
 

@@ -1,0 +1,353 @@
+// Coloured ICP (Park, Zhou & Koltun, "Colored Point Cloud Registration Revisited", ICCV 2017) on the CPU:
+// one level of the coarse-to-fine scheme, the objective and the update as Open3D's legacy
+// registration_colored_icp defines them (written from the paper and Open3D's documented behaviour):
+//
+//   target intensity gradient d_q per target point q (intensity = mean of RGB): least squares over
+//     its (up to 29) nearest neighbours within 2 x max_dist, each projected onto q's tangent plane,
+//     plus the constraint d_q . n_q = 0 weighted by the neighbour count (at least 3 neighbours);
+//   residuals per correspondence (p transformed, q its nearest target point within max_dist):
+//     r_G = sqrt(lambda) (p - q) . n_q,
+//     r_C = sqrt(1 - lambda) (I_p - (I_q + d_q . (p' - q))),   p' = p projected onto q's tangent plane;
+//   a Gauss-Newton step over the twist (omega, t), applied on the left as Rz Ry Rx and t;
+//   stop when fitness and inlier RMSE both change by less than the criteria, or after max_iter.
+//
+// Nearest neighbours come from a uniform hash grid (cell = twice the search radius, so a query looks
+// in at most 2 x 2 x 2 cells) instead of a KD-tree: exact within the radius, no tree to build.
+//
+// Determinism: the normal equations are summed per fixed block of 256 source points (in point order)
+// and the blocks in block order, so the result is bitwise independent of the thread count and of
+// OpenMP's schedule (Open3D's TBB reduction is not).
+#include <torch/extension.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <numeric>
+#include <utility>
+#include <vector>
+
+namespace {
+
+constexpr int64_t BLOCK = 256;
+constexpr int64_t GRID_OFF = int64_t(1) << 20;  // cell coordinates in [-2^20, 2^20): 21 bits each
+
+void check_f64(const torch::Tensor& t, const char* name, int64_t cols) {
+  TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == torch::kFloat64 && t.is_contiguous(), name,
+              " must be a contiguous CPU float64 tensor");
+  TORCH_CHECK(t.dim() == 2 && t.size(1) == cols, name, " must have ", cols, " columns");
+}
+
+inline uint64_t mix(uint64_t x) {  // splitmix64's finaliser
+  x ^= x >> 30; x *= 0xbf58476d1ce4e5b9ULL;
+  x ^= x >> 27; x *= 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
+// Points binned into cubic cells; every cell's points in increasing index order.
+class HashGrid {
+ public:
+  HashGrid(const double* pts, int64_t n, double cell) : inv_(1.0 / cell) {
+    std::vector<int64_t> key(n);
+    for (int64_t i = 0; i < n; ++i) key[i] = pack(cell_of(pts[3 * i]), cell_of(pts[3 * i + 1]), cell_of(pts[3 * i + 2]));
+    order_.resize(n);
+    std::iota(order_.begin(), order_.end(), 0);
+    std::stable_sort(order_.begin(), order_.end(), [&key](int32_t a, int32_t b) { return key[a] < key[b]; });
+    int64_t cells = 0;
+    for (int64_t k = 0; k < n; ++k) cells += (k == 0 || key[order_[k]] != key[order_[k - 1]]);
+    uint64_t size = 16;
+    while (size < 2 * (uint64_t)cells) size <<= 1;
+    mask_ = size - 1;
+    slot_key_.assign(size, -1);
+    slot_begin_.assign(size, 0);
+    slot_end_.assign(size, 0);
+    for (int64_t k = 0; k < n;) {
+      int64_t e = k + 1;
+      while (e < n && key[order_[e]] == key[order_[k]]) ++e;
+      uint64_t s = mix((uint64_t)key[order_[k]]) & mask_;
+      while (slot_key_[s] != -1) s = (s + 1) & mask_;
+      slot_key_[s] = key[order_[k]];
+      slot_begin_[s] = (int32_t)k;
+      slot_end_[s] = (int32_t)e;
+      k = e;
+    }
+    sorted_.resize(3 * n);  // the points in cell order: a cell's points contiguous in memory
+    for (int64_t k = 0; k < n; ++k)
+      for (int a = 0; a < 3; ++a) sorted_[3 * k + a] = pts[3 * order_[k] + a];
+  }
+
+  // Calls f(j, squared distance) for every point j with |p_j - q| < r (r at most half a cell).
+  template <class F>
+  void for_each_within(const double* q, double r, F&& f) const {
+    int64_t lo[3], hi[3];
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = cell_of(q[a] - r);
+      hi[a] = cell_of(q[a] + r);
+    }
+    const double r2 = r * r;
+    for (int64_t x = lo[0]; x <= hi[0]; ++x)
+      for (int64_t y = lo[1]; y <= hi[1]; ++y)
+        for (int64_t z = lo[2]; z <= hi[2]; ++z) {
+          const int64_t k = pack(x, y, z);
+          uint64_t s = mix((uint64_t)k) & mask_;
+          while (slot_key_[s] != -1 && slot_key_[s] != k) s = (s + 1) & mask_;
+          if (slot_key_[s] == -1) continue;
+          const double* p = sorted_.data() + 3 * (int64_t)slot_begin_[s];
+          for (int32_t m = slot_begin_[s]; m < slot_end_[s]; ++m, p += 3) {
+            const double dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
+            const double d2 = dx * dx + dy * dy + dz * dz;
+            if (d2 < r2) f(order_[m], d2);
+          }
+        }
+  }
+
+ private:
+  int64_t cell_of(double v) const {
+    const double c = std::floor(v * inv_);
+    TORCH_CHECK(c > -(double)GRID_OFF && c < (double)GRID_OFF - 1, "coloured ICP: a point lies too far from the origin for "
+                "the neighbour grid (", v, " m at cell size ", 1.0 / inv_, " m)");
+    return (int64_t)c;
+  }
+  static int64_t pack(int64_t x, int64_t y, int64_t z) {
+    return ((x + GRID_OFF) << 42) | ((y + GRID_OFF) << 21) | (z + GRID_OFF);
+  }
+
+  double inv_;
+  uint64_t mask_ = 0;
+  std::vector<int32_t> order_;
+  std::vector<double> sorted_;
+  std::vector<int64_t> slot_key_;
+  std::vector<int32_t> slot_begin_, slot_end_;
+};
+
+inline double intensity(const double* c) { return (c[0] + c[1] + c[2]) / 3.0; }
+
+// Solves the symmetric positive definite n x n system A x = b (row-major A) by Cholesky; false when A is
+// not positive definite (or not finite).
+template <int n>
+bool solve_spd(const double* A, const double* b, double* x) {
+  double L[n * n] = {0};
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j <= i; ++j) {
+      double s = A[i * n + j];
+      for (int k = 0; k < j; ++k) s -= L[i * n + k] * L[j * n + k];
+      if (i == j) {
+        if (!(s > 1e-300) || !std::isfinite(s)) return false;
+        L[i * n + i] = std::sqrt(s);
+      } else {
+        L[i * n + j] = s / L[j * n + j];
+      }
+    }
+  double y[n];
+  for (int i = 0; i < n; ++i) {
+    double s = b[i];
+    for (int k = 0; k < i; ++k) s -= L[i * n + k] * y[k];
+    y[i] = s / L[i * n + i];
+  }
+  for (int i = n - 1; i >= 0; --i) {
+    double s = y[i];
+    for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * x[k];
+    x[i] = s / L[i * n + i];
+  }
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(x[i])) return false;
+  return true;
+}
+
+// The tangent-plane intensity gradient of every target point (zero where fewer than 3 neighbours).
+std::vector<double> color_gradients(const double* P, const double* N, const double* C, int64_t m, double radius,
+                                    int max_nn) {
+  std::vector<double> G(3 * m, 0.0);
+  const HashGrid grid(P, m, 2.0 * radius);
+#pragma omp parallel
+  {
+    std::vector<std::pair<double, int32_t>> nb;
+#pragma omp for schedule(static)
+    for (int64_t k = 0; k < m; ++k) {
+      nb.clear();
+      grid.for_each_within(P + 3 * k, radius, [&](int32_t j, double d2) {
+        if (j != k) nb.emplace_back(d2, j);
+      });
+      const size_t keep = std::min(nb.size(), (size_t)(max_nn - 1));  // the point itself is one of max_nn
+      if (keep < 3) continue;
+      std::partial_sort(nb.begin(), nb.begin() + keep, nb.end());
+      const double* vt = P + 3 * k;
+      const double* nt = N + 3 * k;
+      const double it = intensity(C + 3 * k);
+      double A[9] = {0}, b[3] = {0};
+      for (size_t i = 0; i < keep; ++i) {
+        const double* va = P + 3 * nb[i].second;
+        const double dn = (va[0] - vt[0]) * nt[0] + (va[1] - vt[1]) * nt[1] + (va[2] - vt[2]) * nt[2];
+        const double a[3] = {va[0] - dn * nt[0] - vt[0], va[1] - dn * nt[1] - vt[1], va[2] - dn * nt[2] - vt[2]};
+        const double di = intensity(C + 3 * nb[i].second) - it;
+        for (int r = 0; r < 3; ++r) {
+          b[r] += a[r] * di;
+          for (int c = 0; c < 3; ++c) A[3 * r + c] += a[r] * a[c];
+        }
+      }
+      const double w2 = (double)keep * (double)keep;  // the orthogonality row, weighted by the neighbour count
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) A[3 * r + c] += w2 * nt[r] * nt[c];
+      double x[3];
+      if (solve_spd<3>(A, b, x))
+        for (int r = 0; r < 3; ++r) G[3 * k + r] = x[r];
+    }
+  }
+  return G;
+}
+
+// Per block: the normal equations' upper triangle (21), J^T r (6), correspondences, squared distances.
+struct BlockSums {
+  double jtj[21];
+  double jtr[6];
+  double err2;
+  int64_t count;
+};
+
+inline void add_row(BlockSums& s, const double* J, double r) {
+  int u = 0;
+  for (int i = 0; i < 6; ++i) {
+    s.jtr[i] += J[i] * r;
+    for (int j = i; j < 6; ++j) s.jtj[u++] += J[i] * J[j];
+  }
+}
+
+}  // namespace
+
+// One coloured-ICP level. Source points / colours [N, 3]; target points, unit normals, colours [M, 3];
+// init [4, 4] (T_target_source). Returns (T [4, 4], fitness, inlier RMSE, correspondences, iterations):
+// the last correspondence set's figures, as Open3D reports them (fitness = matched fraction of the
+// source, RMSE over matched pairs' distances). Zero correspondences at any step: correspondences 0 and
+// the transformation reached so far (the caller reports "no overlap").
+std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tensor src_col, torch::Tensor tgt_pts,
+                                             torch::Tensor tgt_nrm, torch::Tensor tgt_col, torch::Tensor init,
+                                             double max_dist, int64_t max_iter, double lambda_geometric,
+                                             double rel_fitness, double rel_rmse) {
+  check_f64(src_pts, "src_pts", 3);
+  check_f64(src_col, "src_col", 3);
+  check_f64(tgt_pts, "tgt_pts", 3);
+  check_f64(tgt_nrm, "tgt_nrm", 3);
+  check_f64(tgt_col, "tgt_col", 3);
+  check_f64(init, "init", 4);
+  const int64_t n = src_pts.size(0), m = tgt_pts.size(0);
+  TORCH_CHECK(src_col.size(0) == n && tgt_nrm.size(0) == m && tgt_col.size(0) == m && init.size(0) == 4,
+              "coloured ICP: mismatched point, normal and colour counts");
+  TORCH_CHECK(max_dist > 0 && lambda_geometric >= 0 && lambda_geometric <= 1, "coloured ICP: bad max_dist / lambda");
+  const double* S = src_pts.data_ptr<double>();
+  const double* SC = src_col.data_ptr<double>();
+  const double* P = tgt_pts.data_ptr<double>();
+  const double* NT = tgt_nrm.data_ptr<double>();
+  const double* CT = tgt_col.data_ptr<double>();
+
+  const std::vector<double> G = color_gradients(P, NT, CT, m, 2.0 * max_dist, 30);
+  const HashGrid grid(P, m, 2.0 * max_dist);
+  const double sg = std::sqrt(lambda_geometric), sp = std::sqrt(1.0 - lambda_geometric);
+
+  double T[16];
+  const double* ini = init.data_ptr<double>();
+  std::copy(ini, ini + 16, T);
+  std::vector<double> X(3 * n);  // the source placed by T
+  auto place = [&]() {
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < n; ++i)
+      for (int r = 0; r < 3; ++r)
+        X[3 * i + r] = T[4 * r] * S[3 * i] + T[4 * r + 1] * S[3 * i + 1] + T[4 * r + 2] * S[3 * i + 2] + T[4 * r + 3];
+  };
+  const int64_t nblocks = (n + BLOCK - 1) / BLOCK;
+  std::vector<BlockSums> blocks(nblocks);
+  BlockSums total;
+  // correspondences of the placed source and, from them, the normal equations of the next step
+  auto associate = [&]() {
+#pragma omp parallel for schedule(static)
+    for (int64_t b = 0; b < nblocks; ++b) {
+      BlockSums s{};
+      for (int64_t i = b * BLOCK; i < std::min(n, (b + 1) * BLOCK); ++i) {
+        const double* vs = X.data() + 3 * i;
+        int32_t best = -1;
+        double best_d2 = 0.0;
+        grid.for_each_within(vs, max_dist, [&](int32_t j, double d2) {
+          if (best < 0 || d2 < best_d2 || (d2 == best_d2 && j < best)) { best = j; best_d2 = d2; }
+        });
+        if (best < 0) continue;
+        s.count++;
+        s.err2 += best_d2;
+        const double* vt = P + 3 * best;
+        const double* nt = NT + 3 * best;
+        const double* dit = G.data() + 3 * best;
+        const double d[3] = {vs[0] - vt[0], vs[1] - vt[1], vs[2] - vt[2]};
+        const double dn = d[0] * nt[0] + d[1] * nt[1] + d[2] * nt[2];
+        double J[6];
+        J[0] = sg * (vs[1] * nt[2] - vs[2] * nt[1]);
+        J[1] = sg * (vs[2] * nt[0] - vs[0] * nt[2]);
+        J[2] = sg * (vs[0] * nt[1] - vs[1] * nt[0]);
+        J[3] = sg * nt[0]; J[4] = sg * nt[1]; J[5] = sg * nt[2];
+        add_row(s, J, sg * dn);
+        // photometric: the target's intensity extrapolated to p projected onto the tangent plane
+        const double proj[3] = {d[0] - dn * nt[0], d[1] - dn * nt[1], d[2] - dn * nt[2]};  // p' - q
+        const double it0 = intensity(CT + 3 * best) + dit[0] * proj[0] + dit[1] * proj[1] + dit[2] * proj[2];
+        const double gn = dit[0] * nt[0] + dit[1] * nt[1] + dit[2] * nt[2];
+        const double g[3] = {-(dit[0] - gn * nt[0]), -(dit[1] - gn * nt[1]), -(dit[2] - gn * nt[2])};  // -(I - n n^T) d
+        J[0] = sp * (vs[1] * g[2] - vs[2] * g[1]);
+        J[1] = sp * (vs[2] * g[0] - vs[0] * g[2]);
+        J[2] = sp * (vs[0] * g[1] - vs[1] * g[0]);
+        J[3] = sp * g[0]; J[4] = sp * g[1]; J[5] = sp * g[2];
+        add_row(s, J, sp * (intensity(SC + 3 * i) - it0));
+      }
+      blocks[b] = s;
+    }
+    total = BlockSums{};
+    for (const BlockSums& s : blocks) {  // block order: deterministic
+      for (int k = 0; k < 21; ++k) total.jtj[k] += s.jtj[k];
+      for (int k = 0; k < 6; ++k) total.jtr[k] += s.jtr[k];
+      total.err2 += s.err2;
+      total.count += s.count;
+    }
+  };
+  auto fitness = [&]() { return n > 0 ? (double)total.count / (double)n : 0.0; };
+  auto rmse = [&]() { return total.count > 0 ? std::sqrt(total.err2 / (double)total.count) : 0.0; };
+
+  place();
+  associate();
+  int64_t it = 0;
+  for (; it < max_iter && total.count > 0; ++it) {
+    double A[36], b[6], x[6];
+    int u = 0;
+    for (int i = 0; i < 6; ++i)
+      for (int j = i; j < 6; ++j) A[6 * i + j] = A[6 * j + i] = total.jtj[u++];
+    for (int i = 0; i < 6; ++i) b[i] = -total.jtr[i];
+    double U[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+    if (solve_spd<6>(A, b, x)) {  // Rz(x2) Ry(x1) Rx(x0), then the translation
+      const double ca = std::cos(x[0]), sa = std::sin(x[0]), cb = std::cos(x[1]), sb = std::sin(x[1]);
+      const double cc = std::cos(x[2]), sc = std::sin(x[2]);
+      const double R[9] = {cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa,
+                           sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa,
+                           -sb, cb * sa, cb * ca};
+      for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 3; ++c) U[4 * r + c] = R[3 * r + c];
+        U[4 * r + 3] = x[3 + r];
+      }
+    }
+    double Tn[16];
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) {
+        double s = 0.0;
+        for (int k = 0; k < 4; ++k) s += U[4 * r + k] * T[4 * k + c];
+        Tn[4 * r + c] = s;
+      }
+    std::copy(Tn, Tn + 16, T);
+    const double f0 = fitness(), r0 = rmse();
+    place();
+    associate();
+    if (std::abs(f0 - fitness()) < rel_fitness && std::abs(r0 - rmse()) < rel_rmse) {
+      ++it;
+      break;
+    }
+  }
+  auto out = torch::empty({4, 4}, torch::dtype(torch::kFloat64));
+  std::copy(T, T + 16, out.data_ptr<double>());
+  auto stats = torch::tensor({fitness(), rmse(), (double)total.count, (double)it}, torch::dtype(torch::kFloat64));
+  return {out, stats};
+}
+
+void register_icp(pybind11::module& mod) {
+  mod.def("colored_icp_level", &colored_icp_level, "one level of coloured ICP (Park et al. 2017)");
+}
