@@ -120,6 +120,16 @@ def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: n
     T = np.eye(4) if init is None else np.asarray(init, np.float64)
     result = None
     for v, it in zip(voxels, iterations):
+        if backend == "native":
+            s, t = _native_voxels(src, v, normals=False), _native_voxels(tgt, v, normals=True)
+            if len(s) < 10 or len(t) < 10:
+                continue
+            result = _native_colored_icp(s, t, 1.5 * v, T, it, lambda_geometric)
+            if result is None:
+                raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap (no correspondences "
+                                        f"within {1.5 * v:.3f} m)")
+            T = result.T_target_source
+            continue
         s, t = src.to_o3d().voxel_down_sample(v), tgt.to_o3d().voxel_down_sample(v)
         if len(s.points) < 10 or len(t.points) < 10:
             continue
@@ -128,13 +138,6 @@ def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: n
                 pc.normalize_normals()
             else:
                 pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-        if backend == "native":
-            result = _native_colored_icp(s, t, 1.5 * v, T, it, lambda_geometric)
-            if result is None:
-                raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap (no correspondences "
-                                        f"within {1.5 * v:.3f} m)")
-            T = result.T_target_source
-            continue
         try:
             r = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
                 lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, it))
@@ -147,16 +150,42 @@ def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: n
     return result
 
 
-def _native_colored_icp(s, t, max_dist: float, T: np.ndarray, iterations: int, lambda_geometric: float):
-    """One level on the compiled extension (Open3D clouds in); None without a single correspondence."""
+def _tensor(a):
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(a, np.float64))
+
+
+def _native_voxels(ps: PointSet, voxel: float, normals: bool) -> PointSet:
+    """Open3D's voxel grouping and averages on the compiled extension (the same values, voxels in a fixed
+    order); the averaged normals made unit (estimated, radius 2 x voxel, where the set has none) when
+    ``normals``, left out otherwise (the source of coloured ICP needs none)."""
     import torch
 
     from slam_core.raster._ext import load
 
-    f64 = lambda a: torch.from_numpy(np.ascontiguousarray(np.asarray(a), np.float64))  # noqa: E731
-    T_out, stats = load().colored_icp_level(f64(s.points), f64(s.colors), f64(t.points), f64(t.normals),
-                                            f64(t.colors), f64(T), max_dist, int(iterations), float(lambda_geometric),
-                                            1e-6, 1e-6)
+    empty = torch.zeros((0, 3), dtype=torch.float64)
+    carry_n = normals and ps.normals is not None
+    P, N, C = load().voxel_downsample(_tensor(ps.points), _tensor(ps.normals) if carry_n else empty,
+                                      _tensor(ps.colors) if ps.colors is not None else empty, float(voxel))
+    out = PointSet(P.numpy(), None, C.numpy() if ps.colors is not None else None)
+    if carry_n:
+        n = N.numpy()
+        norm = np.sqrt((n * n).sum(1, keepdims=True))
+        out.normals = np.divide(n, norm, out=n, where=norm > 0)
+    elif normals:
+        out = out.with_normals(2 * voxel)
+    return out
+
+
+def _native_colored_icp(s: PointSet, t: PointSet, max_dist: float, T: np.ndarray, iterations: int,
+                        lambda_geometric: float):
+    """One level on the compiled extension; None without a single correspondence."""
+    from slam_core.raster._ext import load
+
+    T_out, stats = load().colored_icp_level(_tensor(s.points), _tensor(s.colors), _tensor(t.points),
+                                            _tensor(t.normals), _tensor(t.colors), _tensor(T), max_dist,
+                                            int(iterations), float(lambda_geometric), 1e-6, 1e-6)
     fitness, rmse, count, _ = stats.tolist()
     if count == 0:
         return None

@@ -79,6 +79,23 @@ def test_native_colored_icp_matches_open3d_and_ignores_the_thread_count():
         colored_icp(src, tgt, backend="kdtree")
 
 
+def test_native_voxel_downsampling_groups_and_averages_as_open3d():
+    from slam_core.registration import _native_voxels
+
+    src = box_scene(5000, seed=7).with_normals(radius=0.15)
+    for v in (0.08, 0.03):
+        o = src.voxel_downsample(v)
+        n = _native_voxels(src, v, normals=True)
+        key = lambda p: np.lexsort(p.points.T[::-1])  # noqa: E731  (Open3D's voxel order is a hash map's)
+        a, b = key(o), key(n)
+        np.testing.assert_array_equal(n.points[b], o.points[a])
+        np.testing.assert_array_equal(n.colors[b], o.colors[a])
+        avg = o.normals[a]  # Open3D averages the normals; coloured ICP then makes them unit (zero stays zero)
+        norm = np.linalg.norm(avg, axis=1, keepdims=True)
+        np.testing.assert_allclose(n.normals[b], np.divide(avg, norm, out=np.zeros_like(avg), where=norm > 0), atol=1e-12)
+        assert _native_voxels(src, v, normals=False).normals is None
+
+
 def _corner_camera():
     """A 320x240 camera at the box's centre looking into a corner (three faces in view): T_world_cam."""
     d = np.array([1.0, 0.8, 1.2]) / np.linalg.norm([1.0, 0.8, 1.2])

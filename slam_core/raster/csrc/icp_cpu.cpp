@@ -348,6 +348,74 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
   return {out, stats};
 }
 
+// Voxel-grid downsampling as Open3D's voxel_down_sample groups points: voxel = floor((p - (min - v/2)) / v),
+// the points, normals and colours of a voxel averaged (normals not renormalised). Output voxels in
+// lexicographic (x, y, z) order. normals / colours may be empty tensors (then empty outputs).
+std::vector<torch::Tensor> voxel_downsample(torch::Tensor pts, torch::Tensor nrm, torch::Tensor col, double voxel) {
+  check_f64(pts, "pts", 3);
+  const int64_t n = pts.size(0);
+  const bool has_n = nrm.numel() > 0, has_c = col.numel() > 0;
+  if (has_n) check_f64(nrm, "normals", 3);
+  if (has_c) check_f64(col, "colors", 3);
+  TORCH_CHECK((!has_n || nrm.size(0) == n) && (!has_c || col.size(0) == n), "voxel_downsample: mismatched rows");
+  TORCH_CHECK(voxel > 0, "voxel_downsample: the voxel size must be positive");
+  const double* P = pts.data_ptr<double>();
+  double lo[3] = {INFINITY, INFINITY, INFINITY};
+  for (int64_t i = 0; i < n; ++i)
+    for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], P[3 * i + a]);
+  for (int a = 0; a < 3; ++a) lo[a] -= voxel * 0.5;
+  std::vector<int64_t> key(n);
+  for (int64_t i = 0; i < n; ++i) {
+    int64_t c[3];
+    for (int a = 0; a < 3; ++a) {
+      const double f = std::floor((P[3 * i + a] - lo[a]) / voxel);
+      TORCH_CHECK(f >= 0 && f < (double)(int64_t(1) << 21), "voxel_downsample: the cloud spans more than 2^21 voxels "
+                  "along an axis (voxel ", voxel, " m)");
+      c[a] = (int64_t)f;
+    }
+    key[i] = (c[0] << 42) | (c[1] << 21) | c[2];
+  }
+  std::vector<int32_t> order(n);
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&key](int32_t a, int32_t b) { return key[a] < key[b]; });
+  int64_t m = 0;
+  for (int64_t k = 0; k < n; ++k) m += (k == 0 || key[order[k]] != key[order[k - 1]]);
+  auto out_p = torch::zeros({m, 3}, torch::dtype(torch::kFloat64));
+  auto out_n = torch::zeros({has_n ? m : 0, 3}, torch::dtype(torch::kFloat64));
+  auto out_c = torch::zeros({has_c ? m : 0, 3}, torch::dtype(torch::kFloat64));
+  double* op = out_p.data_ptr<double>();
+  double* on = has_n ? out_n.data_ptr<double>() : nullptr;
+  double* oc = has_c ? out_c.data_ptr<double>() : nullptr;
+  const double* N = has_n ? nrm.data_ptr<double>() : nullptr;
+  const double* C = has_c ? col.data_ptr<double>() : nullptr;
+  int64_t v = -1, cnt = 0;
+  auto flush = [&]() {
+    if (v < 0) return;
+    for (int a = 0; a < 3; ++a) {
+      op[3 * v + a] /= (double)cnt;
+      if (on) on[3 * v + a] /= (double)cnt;
+      if (oc) oc[3 * v + a] /= (double)cnt;
+    }
+  };
+  for (int64_t k = 0; k < n; ++k) {
+    const int32_t i = order[k];
+    if (k == 0 || key[i] != key[order[k - 1]]) {
+      flush();
+      ++v;
+      cnt = 0;
+    }
+    ++cnt;
+    for (int a = 0; a < 3; ++a) {
+      op[3 * v + a] += P[3 * i + a];
+      if (on) on[3 * v + a] += N[3 * i + a];
+      if (oc) oc[3 * v + a] += C[3 * i + a];
+    }
+  }
+  flush();
+  return {out_p, out_n, out_c};
+}
+
 void register_icp(pybind11::module& mod) {
   mod.def("colored_icp_level", &colored_icp_level, "one level of coloured ICP (Park et al. 2017)");
+  mod.def("voxel_downsample", &voxel_downsample, "voxel-grid downsampling (Open3D's grouping, averaged)");
 }
