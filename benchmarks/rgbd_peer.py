@@ -1,7 +1,7 @@
 """MonoEM-GS with the sensor prior against Open3D's frame-to-model RGB-D SLAM, same frames, one run.
 
     python benchmarks/rgbd_peer.py [--data ../shared/data/7scenes-redkitchen-150-199] [--voxel 0.01]
-                                   [--fine-icp open3d,projective]
+                                   [--fine-icp native,open3d]
 
 Both systems get the same 50 real 7-Scenes frames (depth in mm, K = 585 / 320 / 240); ATE is the
 SE(3)-aligned RMSE against the reference poses. MonoEM-GS runs with the scale held (the default with a

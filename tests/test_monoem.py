@@ -58,6 +58,18 @@ def test_kmeans_initialisation_counts():
     assert np.all(s.min(1) < 0.01) and np.all(s.max(1) > 0.05)  # flat Gaussians lying in the plane
 
 
+def test_kmeans_is_lloyds_with_exact_nearest_centres():
+    rng = np.random.default_rng(3)
+    X = np.concatenate([rng.normal(c, 0.05, (400, 3)) for c in ((0, 0, 0), (1, 0, 0), (0, 1, 2), (3, 3, 3))])
+    C, labels = gmm.kmeans(X, 12, iters=200, seed=2)  # to convergence
+    d = ((X[:, None, :] - C[None]) ** 2).sum(2)
+    np.testing.assert_array_equal(labels, d.argmin(1))  # converged: the labels are the final centres' nearest
+    for j in np.unique(labels):
+        np.testing.assert_allclose(C[j], X[labels == j].mean(0), atol=1e-12)
+    C2, labels2 = gmm.kmeans(X, 12, iters=200, seed=2)
+    assert C2.tobytes() == C.tobytes() and labels2.tobytes() == labels.tobytes()
+
+
 def test_short_end_to_end_run_and_query(indoor_seq, tmp_path):
     run = tmp_path / "run"
     cfg = MonoEMConfig(buffer_size=3, input_stride=1)

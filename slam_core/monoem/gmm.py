@@ -16,20 +16,23 @@ CHI2_3_99 = 11.34
 
 
 def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Lloyd's k-means in torch (chunked distances). Returns (centres [k, 3], labels [N])."""
-    X = torch.from_numpy(np.ascontiguousarray(points, np.float32))
-    g = torch.Generator().manual_seed(seed)
+    """Lloyd's k-means: each point to its exactly nearest centre (a KD-tree of the centres, float64; the
+    queries are independent, so any thread count gives the same labels), centres the mean of their points
+    (an empty cluster keeps its centre); stops early once no label changes (later rounds would repeat it).
+    Initial centres: ``k`` points drawn by ``seed``. Returns (centres [k, 3], labels [N])."""
+    X = np.ascontiguousarray(points, np.float64)
     k = max(1, min(k, len(X)))
-    C = X[torch.randperm(len(X), generator=g)[:k]].clone()
-    labels = torch.zeros(len(X), dtype=torch.long)
+    C = X[torch.randperm(len(X), generator=torch.Generator().manual_seed(seed))[:k].numpy()].copy()
+    labels = None
     for _ in range(iters):
-        for s in range(0, len(X), 4096):  # [4096, k] distance blocks stay in cache (3x faster than 65536 rows)
-            labels[s:s + 4096] = torch.cdist(X[s:s + 4096], C).argmin(1)
-        sums = torch.zeros_like(C).index_add_(0, labels, X)
-        cnt = torch.bincount(labels, minlength=k).float()
-        empty = cnt == 0
-        C = torch.where(empty[:, None], C, sums / cnt.clamp(min=1)[:, None])
-    return C.numpy().astype(np.float64), labels.numpy()
+        new = cKDTree(C).query(X, workers=-1)[1]
+        if labels is not None and np.array_equal(new, labels):
+            break
+        labels = new
+        cnt = np.bincount(labels, minlength=k)
+        sums = np.stack([np.bincount(labels, X[:, a], minlength=k) for a in range(3)], 1)
+        C = np.where(cnt[:, None] > 0, sums / np.maximum(cnt, 1)[:, None], C)
+    return C, labels
 
 
 def _cov_to_scale_rot(S: np.ndarray, min_scale: float) -> tuple[np.ndarray, np.ndarray]:
