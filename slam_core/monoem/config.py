@@ -75,6 +75,8 @@ class MonoEMConfig(SLAMConfig):
     submap_margin: float = 0.3
     anchor_scale: float = 1.0      # weight (log space) of the scale against the anchor's first prediction vs the
     #                                overlap frame's: 0 = chained frame to frame (the first version), 1 = the anchor
+    coarse_pairs: int = 30000      # the coarse Sim(3) fits use every 3rd confident pixel pair, or a sparser stride
+    #                                that keeps them at most this many (640x480: every 10th; 320x240 unchanged)
     init_register: bool = False    # the initial frames registered to one another (point-to-plane ICP) from the prior's
     #                                poses (off: on the indoor suite it made seed 3's scale drift worse, docs/monoem.md)
     refine_first: int = 20         # after the last frame, the first n frames' poses re-tracked (coloured ICP, rigid)
@@ -85,7 +87,8 @@ class MonoEMConfig(SLAMConfig):
 
     POSITIVE: ClassVar[tuple] = ("buffer_size", "input_stride", "map_every", "points_per_gaussian", "point_stride",
                                  "em_knn", "em_subsample", "gate_chi2", "gate_normal_deg", "point_sigma_rel",
-                                 "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel", "icp_cell", "icp_layers")
+                                 "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel", "icp_cell", "icp_layers",
+                                 "coarse_pairs")
     UNIT: ClassVar[tuple] = ("anchor_scale", "min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
     CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold"), "fine_icp": ("native", "open3d", "projective")}
 

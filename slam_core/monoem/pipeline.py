@@ -187,7 +187,8 @@ class MonoEMGS:
         ok = (pb.conf.ravel() >= cfg.min_conf) & np.isfinite(Wb).all(1) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
-        src_k, dst_k = src[ok][::3], Wb[ok][::3]
+        step = self._pair_stride(int(ok.sum()))
+        src_k, dst_k = src[ok][::step], Wb[ok][::step]
         s_anchor = self._anchor_scale(pa) if pa is not None else None
         s_overlap = None  # the overlap frame's own scale: not needed when the anchor's alone decides
         if s_anchor is None or cfg.anchor_scale < 1:
@@ -366,7 +367,13 @@ class MonoEMGS:
         ok = (pa.conf.ravel() >= self.cfg.min_conf) & np.isfinite(self.anchor_world).all(1) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return None
-        return _robust_sim3(src[ok][::3], self.anchor_world[ok][::3])[2]
+        step = self._pair_stride(int(ok.sum()))
+        return _robust_sim3(src[ok][::step], self.anchor_world[ok][::step])[2]
+
+    def _pair_stride(self, n: int) -> int:
+        """Every 3rd of ``n`` pixel pairs, or every k-th keeping at most ``coarse_pairs`` (a robust Sim(3) gains
+        nothing from more; at 640x480 they cost 60 ms a frame)."""
+        return max(3, -(-n // self.cfg.coarse_pairs))
 
     def _const_velocity(self) -> np.ndarray:
         """The next pose if the camera repeats its last motion (rigid: see ``poses.constant_velocity``)."""
