@@ -86,6 +86,9 @@ def _check(src: PointSet, tgt: PointSet, need_normals=True, need_colors=False):
         raise RegistrationError("target needs normals (PointSet.with_normals)")
     if need_colors and (src.colors is None or tgt.colors is None):
         raise RegistrationError("coloured ICP needs colours on both point sets")
+    for name, ps in (("source", src), ("target", tgt)):
+        if not np.isfinite(ps.points).all():
+            raise RegistrationError(f"the {name} point set has non-finite points")
 
 
 def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.ndarray | None = None,
@@ -166,8 +169,11 @@ def _native_voxels(ps: PointSet, voxel: float, normals: bool) -> PointSet:
 
     empty = torch.zeros((0, 3), dtype=torch.float64)
     carry_n = normals and ps.normals is not None
-    P, N, C = load().voxel_downsample(_tensor(ps.points), _tensor(ps.normals) if carry_n else empty,
-                                      _tensor(ps.colors) if ps.colors is not None else empty, float(voxel))
+    try:
+        P, N, C = load().voxel_downsample(_tensor(ps.points), _tensor(ps.normals) if carry_n else empty,
+                                          _tensor(ps.colors) if ps.colors is not None else empty, float(voxel))
+    except RuntimeError as e:  # the extension's checks (a cloud too large for the voxel grid)
+        raise RegistrationError(str(e).splitlines()[0]) from None
     out = PointSet(P.numpy(), None, C.numpy() if ps.colors is not None else None)
     if carry_n:
         n = N.numpy()
@@ -183,9 +189,12 @@ def _native_colored_icp(s: PointSet, t: PointSet, max_dist: float, T: np.ndarray
     """One level on the compiled extension; None without a single correspondence."""
     from slam_core.raster._ext import load
 
-    T_out, stats = load().colored_icp_level(_tensor(s.points), _tensor(s.colors), _tensor(t.points),
-                                            _tensor(t.normals), _tensor(t.colors), _tensor(T), max_dist,
-                                            int(iterations), float(lambda_geometric), 1e-6, 1e-6)
+    try:
+        T_out, stats = load().colored_icp_level(_tensor(s.points), _tensor(s.colors), _tensor(t.points),
+                                                _tensor(t.normals), _tensor(t.colors), _tensor(T), max_dist,
+                                                int(iterations), float(lambda_geometric), 1e-6, 1e-6)
+    except RuntimeError as e:  # the extension's checks (points beyond the neighbour grid's range)
+        raise RegistrationError(str(e).splitlines()[0]) from None
     fitness, rmse, count, _ = stats.tolist()
     if count == 0:
         return None

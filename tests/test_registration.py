@@ -77,6 +77,12 @@ def test_native_colored_icp_matches_open3d_and_ignores_the_thread_count():
         colored_icp(far, tgt, voxels=(0.08, 0.04), backend="native")
     with pytest.raises(ValueError, match="backend"):
         colored_icp(src, tgt, backend="kdtree")
+    bad = PointSet(np.where(np.arange(len(src))[:, None] == 5, np.nan, src.points), src.normals, src.colors)
+    with pytest.raises(RegistrationError, match="non-finite"):
+        colored_icp(bad, tgt, backend="native")
+    huge = PointSet(src.points * 1e7, src.normals, src.colors)  # beyond the voxel grid: one clear line
+    with pytest.raises(RegistrationError, match="voxel"):
+        colored_icp(huge, tgt, voxels=(0.04,), iterations=(5,), backend="native")
 
 
 def test_native_voxel_downsampling_groups_and_averages_as_open3d():
