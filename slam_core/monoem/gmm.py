@@ -116,8 +116,10 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     _, nn = cKDTree(mu).query(obs.pts, k=k, workers=-1)  # queries are independent: any thread count, same result
     nn = nn.reshape(n, k)
     # only the candidates' rows are read (and only the touched ones written back): no whole-map copies
-    cand = np.unique(nn)
-    at = np.searchsorted(cand, nn)                           # nn as positions in cand
+    seen = np.zeros(len(gm), bool)
+    seen[nn.ravel()] = True
+    cand = np.flatnonzero(seen)                              # np.unique(nn) without the sort
+    at = (np.cumsum(seen) - 1)[nn]                           # nn as positions in cand
     Rg = quat_to_rotmat(gm.rotations[torch.from_numpy(cand)].double()).numpy()  # Sigma_j = R_j diag(s_j^2) R_j^T
     lam, nrm = gm.rows(cand, "scales", "normals")
     lam = lam ** 2
