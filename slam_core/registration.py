@@ -109,48 +109,66 @@ def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.n
 def colored_icp(src: PointSet, tgt: PointSet, voxels=(0.04, 0.02, 0.01), init: np.ndarray | None = None,
                 iterations=(30, 20, 14), lambda_geometric: float = 0.968, backend: str = "native") -> RegistrationResult:
     """Coloured ICP (Park et al. 2017), coarse to fine over voxel sizes: at each level both clouds are
-    voxel-downsampled (Open3D), the normals they carry averaged and kept (missing ones estimated, radius
-    2 x voxel), and the level registered with correspondences up to 1.5 x voxel. ``backend``: "native"
-    (the compiled extension's, csrc/icp_cpu.cpp: Open3D's objective and update, grid neighbour search,
-    deterministic on any number of threads) or "open3d" (``registration_colored_icp``). Defaults from the
-    MonoEM-GS notes."""
-    import open3d as o3d
-
-    if backend not in ("native", "open3d"):
+    voxel-downsampled (Open3D's grouping and averages), the normals they carry averaged and kept (missing ones
+    estimated, radius 2 x voxel), and the level registered with correspondences up to 1.5 x voxel; a level
+    with fewer than 10 points on either side is skipped. ``backend``: "native" (the compiled extension,
+    csrc/icp_cpu.cpp: Open3D's objective and update, grid neighbour search, deterministic on any number of
+    threads) or "open3d" (``registration_colored_icp``). Defaults from the MonoEM-GS notes."""
+    levels = {"native": _native_level, "open3d": _open3d_level}
+    if backend not in levels:
         raise ValueError(f"unknown coloured-ICP backend {backend!r} (native, open3d)")
     _check(src, tgt, need_normals=False, need_colors=True)
-    reg = o3d.pipelines.registration
     T = np.eye(4) if init is None else np.asarray(init, np.float64)
     result = None
     for v, it in zip(voxels, iterations):
-        if backend == "native":
-            s, t = _native_voxels(src, v, normals=False), _native_voxels(tgt, v, normals=True)
-            if len(s) < 10 or len(t) < 10:
-                continue
-            result = _native_colored_icp(s, t, 1.5 * v, T, it, lambda_geometric)
-            if result is None:
-                raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap (no correspondences "
-                                        f"within {1.5 * v:.3f} m)")
-            T = result.T_target_source
-            continue
-        s, t = src.to_o3d().voxel_down_sample(v), tgt.to_o3d().voxel_down_sample(v)
-        if len(s.points) < 10 or len(t.points) < 10:
-            continue
-        for pc in (s, t):
-            if pc.has_normals():
-                pc.normalize_normals()
-            else:
-                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-        try:
-            r = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
-                lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, it))
-        except RuntimeError as e:  # open3d: "No correspondences found" when the clouds do not overlap
-            raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap ({str(e).splitlines()[0][:80]})") from None
-        T = np.asarray(r.transformation)
-        result = RegistrationResult(T, float(r.fitness), float(r.inlier_rmse))
+        r = levels[backend](src, tgt, v, T, it, lambda_geometric)
+        if r is not None:
+            result, T = r, r.T_target_source
     if result is None:
         raise RegistrationError("too few points left after voxel downsampling for coloured ICP")
     return result
+
+
+def _open3d_level(src: PointSet, tgt: PointSet, v: float, T: np.ndarray, iterations: int, lambda_geometric: float):
+    """One level by Open3D's ``registration_colored_icp``; None when a downsampled cloud is too small."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    s, t = src.to_o3d().voxel_down_sample(v), tgt.to_o3d().voxel_down_sample(v)
+    if len(s.points) < 10 or len(t.points) < 10:
+        return None
+    for pc in (s, t):
+        if pc.has_normals():
+            pc.normalize_normals()
+        else:
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+    try:
+        r = reg.registration_colored_icp(s, t, 1.5 * v, T, reg.TransformationEstimationForColoredICP(
+            lambda_geometric=lambda_geometric), reg.ICPConvergenceCriteria(1e-6, 1e-6, iterations))
+    except RuntimeError as e:  # open3d: "No correspondences found" when the clouds do not overlap
+        raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap ({str(e).splitlines()[0][:80]})") from None
+    return RegistrationResult(np.asarray(r.transformation), float(r.fitness), float(r.inlier_rmse))
+
+
+def _native_level(src: PointSet, tgt: PointSet, v: float, T: np.ndarray, iterations: int, lambda_geometric: float):
+    """One level on the compiled extension (its downsampling, then its ICP); None when a downsampled cloud is
+    too small."""
+    from slam_core.raster._ext import load
+
+    s, t = _native_voxels(src, v, normals=False), _native_voxels(tgt, v, normals=True)
+    if len(s) < 10 or len(t) < 10:
+        return None
+    try:
+        T_out, stats = load().colored_icp_level(_tensor(s.points), _tensor(s.colors), _tensor(t.points),
+                                                _tensor(t.normals), _tensor(t.colors), _tensor(T), 1.5 * v,
+                                                int(iterations), float(lambda_geometric), 1e-6, 1e-6)
+    except RuntimeError as e:  # the extension's checks (points beyond the neighbour grid's range)
+        raise RegistrationError(str(e).splitlines()[0]) from None
+    fitness, rmse, count, _ = stats.tolist()
+    if count == 0:
+        raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap (no correspondences within "
+                                f"{1.5 * v:.3f} m)")
+    return RegistrationResult(T_out.numpy().copy(), float(fitness), float(rmse))
 
 
 def _tensor(a):
@@ -182,23 +200,6 @@ def _native_voxels(ps: PointSet, voxel: float, normals: bool) -> PointSet:
     elif normals:
         out = out.with_normals(2 * voxel)
     return out
-
-
-def _native_colored_icp(s: PointSet, t: PointSet, max_dist: float, T: np.ndarray, iterations: int,
-                        lambda_geometric: float):
-    """One level on the compiled extension; None without a single correspondence."""
-    from slam_core.raster._ext import load
-
-    try:
-        T_out, stats = load().colored_icp_level(_tensor(s.points), _tensor(s.colors), _tensor(t.points),
-                                                _tensor(t.normals), _tensor(t.colors), _tensor(T), max_dist,
-                                                int(iterations), float(lambda_geometric), 1e-6, 1e-6)
-    except RuntimeError as e:  # the extension's checks (points beyond the neighbour grid's range)
-        raise RegistrationError(str(e).splitlines()[0]) from None
-    fitness, rmse, count, _ = stats.tolist()
-    if count == 0:
-        return None
-    return RegistrationResult(T_out.numpy().copy(), float(fitness), float(rmse))
 
 
 @dataclass

@@ -24,7 +24,7 @@ def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[
     k = max(1, min(k, len(X)))
     C = X[torch.randperm(len(X), generator=torch.Generator().manual_seed(seed))[:k].numpy()].copy()
     labels = None
-    for _ in range(iters):
+    for _ in range(max(1, iters)):  # at least one assignment
         new = cKDTree(C).query(X, workers=-1)[1]
         if labels is not None and np.array_equal(new, labels):
             break
