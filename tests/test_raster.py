@@ -59,6 +59,40 @@ def test_gradients_of_fast_path_match_reference_autograd():
         assert err < 1e-4, (name, err)
 
 
+def test_fast_path_skips_only_what_alpha_would_skip():
+    """The compiled path bins and evaluates a Gaussian only where alpha can reach 1/255 (an ellipse inside
+    its 3-sigma box); thin, flat, faint and opaque splats, some as large as the image, must composite as
+    the reference does over the whole box (a wrongly skipped pixel or tile would be off by >= 1/255)."""
+    cam = PinholeCamera(83, 61, 60.0, 64.0, 40.3, 29.8)
+    for seed in range(6):
+        g = torch.Generator().manual_seed(seed)
+        n = 600
+        means = torch.randn(n, 3, generator=g) * torch.tensor([1.2, 0.8, 0.4]) + torch.tensor([0.0, 0.0, 2.5])
+        quats = torch.randn(n, 4, generator=g)
+        scales = torch.exp(torch.randn(n, 3, generator=g) - 3.0)
+        scales[seed % 3::3, seed % 3] *= 1e-3           # flat discs / needles
+        scales[::17] *= 20                               # splats covering most of the image
+        opac = torch.rand(n, generator=g) ** (1 + seed)  # from opaque to barely above 1/255
+        opac[::5] = 0.99
+        col = torch.rand(n, 3, generator=g)
+        res = {}
+        for be, dt in (("cpu", torch.float32), ("reference", torch.float64)):
+            ps = [p.to(dt).clone().requires_grad_() for p in (means, quats, scales, opac, col)]
+            out = render(*ps, cam, T_at(0.02 * seed), topk=3, backend=be)
+            w = torch.linspace(0, 1, out.color.numel(), dtype=dt).reshape(out.color.shape)
+            ((out.color * w).sum() + 0.3 * out.depth.sum() + 0.7 * out.alpha.sum()).backward()
+            res[be] = (out, [p.grad.double() for p in ps])
+        (a, ga), (b, gb) = res["cpu"], res["reference"]
+        for k in ("color", "depth", "alpha", "topk_weights"):
+            # float32 against float64: a few pixels where a Gaussian's alpha sits at 1/255 may differ
+            # (the same with the whole-box loop); a skipped contributor would be off by ~1/255
+            x, y = getattr(a, k).double(), getattr(b, k)
+            torch.testing.assert_close(x, y, atol=1e-4, rtol=1e-5)
+            assert float(((x - y).abs() > 2e-5).double().mean()) < 1e-3, (seed, k)
+        for name, x, y in zip(("means", "quats", "scales", "opacities", "colors"), ga, gb):
+            assert float((x - y).abs().max() / y.abs().max()) < 1e-3, (seed, name)
+
+
 def test_reference_gradients_by_finite_differences():
     ps = [p.clone().requires_grad_() for p in scene(n=30, seed=5, dtype=torch.float64)]
     tau = torch.zeros(6, dtype=torch.float64, requires_grad=True)

@@ -49,8 +49,10 @@ def build_dir() -> Path:
 
 def compile_flags() -> list[str]:
     """Portable optimisation flags: the x86-64-v2 level (SSE4.2, POPCNT; every x86-64 CPU since
-    2009) on x86-64, the compiler's default target elsewhere."""
-    flags = ["-O3", "-fopenmp"]
+    2009) on x86-64, the compiler's default target elsewhere. ``-fno-trapping-math`` (no code here
+    reads floating-point exception flags) lets branch-free loops with clamps, such as the
+    rasterizer's exps of a row, vectorise; it changes no value (no reassociation, no contraction)."""
+    flags = ["-O3", "-fopenmp", "-fno-trapping-math"]
     if platform.machine() in ("x86_64", "AMD64"):
         flags.append("-march=x86-64-v2")
     return flags

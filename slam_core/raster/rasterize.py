@@ -24,7 +24,7 @@ class _RasterizeCPU(torch.autograd.Function):
         ext = load()
         m, cn, op, f, bgc = (t.detach().float().contiguous() for t in (means2d, conics, opacities, feats, bg))
         radii = radii.contiguous()
-        ranges, ids = ext.bin_and_sort(m, depths.detach().float().contiguous(), radii, width, height)
+        ranges, ids = ext.bin_and_sort(m, cn, op, depths.detach().float().contiguous(), radii, width, height)
         out, alpha, finalT, ncon, tk_ids, tk_w = ext.rasterize_forward(m, cn, op, f, radii, bgc, ranges, ids, width,
                                                                        height, topk)
         ctx.save_for_backward(m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon)
