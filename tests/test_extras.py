@@ -54,6 +54,7 @@ def test_the_wheel_carries_what_an_installed_package_needs(tmp_path):
                         str(tmp_path), str(root)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     names = zipfile.ZipFile(next(tmp_path.glob("blendslam-*.whl"))).namelist()
-    assert {"slam_core/raster/csrc/raster_cpu.cpp", "slam_core/raster/csrc/icp_cpu.cpp", "blender_addon/blender_manifest.toml"} <= set(names)
+    assert {"slam_core/raster/csrc/raster_cpu.cpp", "slam_core/raster/csrc/icp_cpu.cpp",
+            "slam_core/raster/csrc/project_cpu.cpp", "blender_addon/blender_manifest.toml"} <= set(names)
     assert {f"blendslam-0.1.0.data/data/share/blendslam/suites/{s}.toml" for s in ("smoke", "indoor", "outdoor")} <= set(names)
     assert not any("_build/" in n for n in names)  # the compiled module is per machine, never shipped

@@ -204,3 +204,53 @@ def test_frustum_culling_changes_nothing_but_the_work():
         if b.index is not None and visible:
             ratios.append(len(b.index) / visible)
     assert ratios and max(ratios) < 2.5
+
+
+def test_compiled_projection_and_its_backward_match_torch_autograd():
+    """project_cpu (the cpu backend's projection, analytic backward in the extension) against the torch
+    projection differentiated by autograd in float64: values, radii and the gradients of means, quats,
+    scales and the pose, with Gaussians behind the camera, far outside the view (the clamped Jacobian) and
+    degenerate (det <= 1e-12) among them; the pose gradient the same bits on 1 and 2 threads."""
+    from slam_core.geometry.lie import se3_exp
+    from slam_core.raster.project import project, project_cpu
+
+    g = torch.Generator().manual_seed(0)
+    n = 3000
+    means = torch.randn(n, 3, generator=g) * torch.tensor([3.0, 2.0, 2.0]) + torch.tensor([0.0, 0.0, 3.0])
+    means[:50, 2] = -1.0
+    means[50:100, 0] = 40.0
+    quats = torch.randn(n, 4, generator=g)
+    scales = torch.exp(torch.randn(n, 3, generator=g) - 3)
+    scales[100:150] = 1e-6
+    T0 = torch.eye(4)
+    T0[:3, 3] = torch.tensor([0.1, -0.2, 0.3])
+    cam = (60.0, 62.0, 40.3, 29.8, 83, 61)
+    w = [torch.rand(n, k, generator=g) for k in (2, 3, 1)]
+
+    def run(fn, dt):
+        ps = [x.to(dt).clone().requires_grad_() for x in (means, quats, scales)]
+        delta = torch.zeros(6, dtype=dt, requires_grad=True)
+        pr = fn(*ps, se3_exp(delta) @ T0.to(dt), *cam)
+        vis = (pr.radii > 0).to(dt)
+        loss = (((pr.means2d * w[0].to(dt)).sum(1) + 10 * (pr.conics * w[1].to(dt)).sum(1)) * vis).sum() + (
+            pr.depths * w[2][:, 0].to(dt)).sum()
+        loss.backward()
+        return pr, [p.grad.double() for p in ps] + [delta.grad.double()]
+
+    (a, ga), (b, gb) = run(project_cpu, torch.float32), run(project, torch.float64)
+    assert a.means2d.dtype == torch.float32 and a.radii.dtype == torch.int32
+    assert torch.equal(a.radii, b.radii.to(torch.int32)) and 600 < int((a.radii > 0).sum()) < n - 150
+    v = b.radii > 0
+    for k, tol in (("means2d", 1e-6), ("conics", 1e-5), ("depths", 1e-6)):
+        x, y = getattr(a, k).double()[v], getattr(b, k).detach()[v]
+        assert float(((x - y).abs() / (y.abs() + 1e-6)).max()) < tol, k
+    for name, x, y in zip(("means", "quats", "scales", "pose"), ga, gb):
+        assert float(y.abs().max()) > 0, name
+        assert float((x - y).abs().max() / y.abs().max()) < 1e-6, name
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)  # reaches the extension (the one libgomp torch loads)
+    try:
+        one = run(project_cpu, torch.float32)[1]
+    finally:
+        torch.set_num_threads(prev)
+    assert all(torch.equal(x, y) for x, y in zip(one, ga))

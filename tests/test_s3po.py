@@ -105,6 +105,10 @@ def test_trainable_gaussians_keep_adam_state_aligned_through_edits():
     assert len(tg) == 5 and tg.kf_birth.tolist() == [0, 0, 0, 1, 1] and len(set(tg.uid.tolist())) == 5
     assert tg.opt.state[tg.raw["means"]]["exp_avg"].shape == (5, 3)
     assert float(tg.opt.state[tg.raw["means"]]["exp_avg"][3:].abs().sum()) == 0
+    # covisibility by uid: the rows whose uids a view saw, as np.isin finds them (removed uids ignored)
+    seen = np.array([uid[1].item(), uid[2].item(), tg.uid[4].item()])
+    assert tg.seen(seen).tolist() == np.isin(tg.uid.numpy(), seen).tolist() == [False, True, False, False, True]
+    assert not tg.seen(np.zeros(0, np.int64)).any()
 
 
 def test_densify_clones_small_and_splits_large_hot_gaussians():

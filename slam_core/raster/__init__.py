@@ -1,8 +1,9 @@
 """Differentiable Gaussian rasterizer: colour, expected depth, opacity and top-k contributors.
 
-``render(...)`` projects 3D Gaussians (torch, autograd) and composites them with one of
-  * ``"cpu"``: the compiled C++/OpenMP tile rasterizer (default on CPU),
-  * ``"reference"``: plain torch, for tests and as the speed baseline,
+``render(...)`` projects 3D Gaussians and composites them with one of
+  * ``"cpu"``: the compiled C++/OpenMP projection and tile rasterizer (default on CPU; float64 inputs are
+    projected by the torch reference),
+  * ``"reference"``: plain torch (projection by autograd too), for tests and as the speed baseline,
   * ``"gsplat"``: gsplat's CUDA kernels (default on a CUDA device when gsplat is installed).
 Gradients reach means, quats, scales, opacities, colours, the 6-dof pose delta and the exposure.
 """
@@ -15,7 +16,7 @@ import torch
 
 from slam_core.camera import PinholeCamera
 from slam_core.geometry.lie import se3_exp
-from slam_core.raster.project import Projected, RasterError, check_gaussians, frustum_cull, project
+from slam_core.raster.project import Projected, RasterError, check_gaussians, frustum_cull, project, project_cpu
 from slam_core.raster.rasterize import rasterize_cpu, rasterize_reference
 
 __all__ = ["render", "RenderOutput", "RasterError", "project"]
@@ -97,7 +98,9 @@ def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opaci
             if not bool(keep.all()):
                 idx = torch.nonzero(keep).squeeze(1)
                 means, quats, scales, opacities, colors = (x[idx] for x in (means, quats, scales, opacities, colors))
-        proj = project(means, quats, scales, T_cw, camera.fx, camera.fy, camera.cx, camera.cy, W, H, near=near)
+        # the compiled projection where the compositing is compiled too (float32); the torch one otherwise
+        proj = (project_cpu if be == "cpu" and dt == torch.float32 else project)(
+            means, quats, scales, T_cw, camera.fx, camera.fy, camera.cx, camera.cy, W, H, near=near)
         feats = torch.cat([colors, proj.depths[:, None]], 1)
         if be == "cpu":
             if dev.type != "cpu":

@@ -1,7 +1,9 @@
-"""Builds (once, at install time) and loads the C++/OpenMP extension: the rasterizer and the coloured ICP.
+"""Builds (once, at install time) and loads the C++/OpenMP extension: the rasterizer, the projection and the
+coloured ICP.
 
 The install step (``make``, or ``python -m slam_core.raster.build`` by hand) compiles
-``csrc/raster_cpu.cpp`` and ``csrc/icp_cpu.cpp`` (the coloured ICP :mod:`slam_core.registration` runs) with torch's ``BuildExtension`` through setuptools' own compiler driver: no
+``csrc/raster_cpu.cpp``, ``csrc/project_cpu.cpp`` (the projection and its backward) and ``csrc/icp_cpu.cpp``
+(the coloured ICP :mod:`slam_core.registration` runs) with torch's ``BuildExtension`` through setuptools' own compiler driver: no
 ninja, no JIT. It writes the module and a ``build_info.json`` (torch and Python versions, the
 source's hash, the flags, the CPU architecture) into ``slam_core/raster/_build`` or
 ``$BLENDSLAM_EXT_DIR``.
@@ -32,7 +34,7 @@ from slam_core.errors import BlendslamError
 
 NAME = "blendslam_raster_cpu"
 _HERE = Path(__file__).resolve().parent
-SOURCES = (_HERE / "csrc" / "raster_cpu.cpp", _HERE / "csrc" / "icp_cpu.cpp")
+SOURCES = (_HERE / "csrc" / "raster_cpu.cpp", _HERE / "csrc" / "icp_cpu.cpp", _HERE / "csrc" / "project_cpu.cpp")
 INFO = "build_info.json"
 REBUILD = f"{sys.executable} -m slam_core.raster.build"
 _lock = threading.Lock()

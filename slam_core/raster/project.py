@@ -1,4 +1,6 @@
-"""EWA projection of 3D Gaussians to image-plane Gaussians, in torch (differentiable by autograd)."""
+"""EWA projection of 3D Gaussians to image-plane Gaussians: :func:`project` in torch (differentiable by
+autograd; the reference), :func:`project_cpu` the same formulas in the compiled extension with their analytic
+backward (``csrc/project_cpu.cpp``), which the ``cpu`` rasterizer backend uses."""
 
 from __future__ import annotations
 
@@ -104,3 +106,37 @@ def project(means, quats, scales, T_cam_world, fx, fy, cx, cy, width, height, ne
         keep = ok & on_image & torch.isfinite(radius)
         radii = torch.where(keep, radius, torch.zeros_like(radius)).to(torch.int32)
     return Projected(means2d, conics, z, radii)
+
+
+class _ProjectCPU(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, quats, scales, T_cam_world, cam):
+        from slam_core.raster._ext import load
+
+        m, q, s = (x.detach().float().contiguous() for x in (means, quats, scales))
+        T = T_cam_world.detach()
+        means2d, conics, depths, radii = load().project_forward(m, q, s, T, *cam)
+        ctx.save_for_backward(m, q, s, T)
+        ctx.cam = cam
+        ctx.mark_non_differentiable(radii)
+        return means2d, conics, depths, radii
+
+    @staticmethod
+    def backward(ctx, g_means2d, g_conics, g_depths, _g_radii):
+        from slam_core.raster._ext import load
+
+        m, q, s, T = ctx.saved_tensors
+        n = m.shape[0]
+        grad = lambda g, shape: m.new_zeros(shape) if g is None else g.float().contiguous()  # noqa: E731
+        gm, gq, gs, gT = load().project_backward(m, q, s, T, *ctx.cam, grad(g_means2d, (n, 2)),
+                                                 grad(g_conics, (n, 3)), grad(g_depths, (n,)))
+        return gm, gq, gs, gT.to(T.dtype), None
+
+
+def project_cpu(means, quats, scales, T_cam_world, fx, fy, cx, cy, width, height, near=0.01,
+                dilation=0.3) -> Projected:
+    """:func:`project` in the compiled extension (float32 outputs): each Gaussian in double, the gradients of
+    means, quats, scales and ``T_cam_world`` analytic (one pass over the Gaussians, no autograd graph of
+    [N, 3, 3] temporaries), the pose's summed in a fixed order (any thread count, the same bits)."""
+    cam = (float(fx), float(fy), float(cx), float(cy), int(width), int(height), float(near), float(dilation))
+    return Projected(*_ProjectCPU.apply(means, quats, scales, T_cam_world, cam))

@@ -226,11 +226,10 @@ class Mapper:
         cfg, kfs, model = self.ctx.cfg, self.kfs, self.view.model
         t0 = time.perf_counter()
         counts = np.zeros(len(model), np.int64)
-        uid = model.uid.numpy()
         for p in kfs.window:
             kf = kfs.keyframes[p]
             _, _, kf.visible = self.view.geometry(kf.T_world_cam, camera=self.view.cam_track)  # visibility only
-            counts += np.isin(uid, kf.visible)
+            counts += model.seen(kf.visible)
         model.n_obs = torch.from_numpy(counts)
         newest = {len(kfs) - 1 - k for k in range(3)}
         young = np.isin(model.kf_birth.numpy(), list(newest))

@@ -121,6 +121,13 @@ class TrainableGaussians:
         self.grad_count = torch.cat([self.grad_count, torch.zeros(n)])
         self.uid = torch.cat([self.uid, self._new_uids(n)])
 
+    def seen(self, uids: np.ndarray) -> np.ndarray:
+        """Rows whose uid is in ``uids`` (a bool mask, ``np.isin(self.uid, uids)``): uids are counters below
+        ``_next_uid``, so one lookup table instead of isin's sort of the whole map (8 per prune)."""
+        lut = np.zeros(self._next_uid, bool)
+        lut[np.asarray(uids, np.int64)] = True
+        return lut[self.uid.numpy()]
+
     def _new_uids(self, n: int) -> torch.Tensor:
         u = torch.arange(self._next_uid, self._next_uid + n, dtype=torch.int64)
         self._next_uid += n

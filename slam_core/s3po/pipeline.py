@@ -55,7 +55,7 @@ class S3POGS:
         kf = self.mapper.init_map(frame, self.prior, T0)
         self.kfs.start(kf, frame)
         _, _, kf.visible = self.view.geometry(kf.T_world_cam)
-        self.model.n_obs[torch.from_numpy(np.isin(self.model.uid.numpy(), kf.visible))] += 1
+        self.model.n_obs[torch.from_numpy(self.model.seen(kf.visible))] += 1
         r = FrameResult(frame.index, T0.copy(), FrameStatus.INIT, True, stats={"gaussians": len(self.model)})
         self.results.append(r)
         return r

@@ -501,11 +501,13 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor means2d, torch::Tens
   return {gm, gc, gop, gf};
 }
 
-void register_icp(pybind11::module& mod);  // icp_cpu.cpp
+void register_icp(pybind11::module& mod);      // icp_cpu.cpp
+void register_project(pybind11::module& mod);  // project_cpu.cpp
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, mod) {
   mod.def("bin_and_sort", &bin_and_sort, "bin Gaussians into 16x16 tiles, sort each tile by depth");
   mod.def("rasterize_forward", &rasterize_forward, "tile-based alpha compositing, forward");
   mod.def("rasterize_backward", &rasterize_backward, "tile-based alpha compositing, backward");
   register_icp(mod);
+  register_project(mod);
 }
