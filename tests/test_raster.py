@@ -242,7 +242,7 @@ def test_compiled_projection_and_its_backward_match_torch_autograd():
     assert torch.equal(a.radii, b.radii.to(torch.int32)) and 600 < int((a.radii > 0).sum()) < n - 150
     v = b.radii > 0
     for k, tol in (("means2d", 1e-6), ("conics", 1e-5), ("depths", 1e-6)):
-        x, y = getattr(a, k).double()[v], getattr(b, k).detach()[v]
+        x, y = getattr(a, k).detach().double()[v], getattr(b, k).detach()[v]
         assert float(((x - y).abs() / (y.abs() + 1e-6)).max()) < tol, k
     for name, x, y in zip(("means", "quats", "scales", "pose"), ga, gb):
         assert float(y.abs().max()) > 0, name
