@@ -14,7 +14,7 @@ PIP    := $(VENV)/bin/pip
 APT_PACKAGES := libusb-1.0-0 libgomp1 g++ libfreeimage3 libx11-6 libxrender1 libxxf86vm1 libxfixes3 libxi6 libxkbcommon0 libsm6 libgl1 libegl1
 STAMP  := $(VENV)/.installed
 # the compiled CPU rasterizer: built once at install time, imported later without any build tool
-EXT_SRC  := slam_core/raster/csrc/raster_cpu.cpp slam_core/raster/csrc/icp_cpu.cpp slam_core/raster/csrc/project_cpu.cpp
+EXT_SRC  := $(wildcard slam_core/raster/csrc/*.cpp)
 EXT_INFO := slam_core/raster/_build/build_info.json
 APT_INSTALL = if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \
   $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq

@@ -34,7 +34,10 @@ from slam_core.errors import BlendslamError
 
 NAME = "blendslam_raster_cpu"
 _HERE = Path(__file__).resolve().parent
-SOURCES = (_HERE / "csrc" / "raster_cpu.cpp", _HERE / "csrc" / "icp_cpu.cpp", _HERE / "csrc" / "project_cpu.cpp")
+# every source of the one module (the Makefile globs the same folder): raster_cpu.cpp (which defines the
+# module) first, then the others by name
+SOURCES = (_HERE / "csrc" / "raster_cpu.cpp",
+           *sorted(p for p in (_HERE / "csrc").glob("*.cpp") if p.name != "raster_cpu.cpp"))
 INFO = "build_info.json"
 REBUILD = f"{sys.executable} -m slam_core.raster.build"
 _lock = threading.Lock()

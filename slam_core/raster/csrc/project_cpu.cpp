@@ -247,7 +247,8 @@ std::vector<torch::Tensor> project_backward(torch::Tensor means, torch::Tensor q
                    2.0 * cam.fx * f.tx / (zc * zc * zc) * dJ02 + 2.0 * cam.fy * f.ty / (zc * zc * zc) * dJ12;
       const double dtx = -cam.fx / (zc * zc) * dJ02, dty = -cam.fy / (zc * zc) * dJ12;
       double dx = 0.0, dy = 0.0, dz = 0.0;
-      dzc += dtx * f.ux + dty * f.uy;  // t = u zc
+      // t = u zc, u = clamp(x / zc): the chain as torch's autograd takes it (dt -> du = dt zc -> dx = du / zc)
+      dzc += dtx * f.ux + dty * f.uy;
       if (!f.clamp_x) { dx += dtx * zc / zc; dzc -= dtx * zc * px / (zc * zc); }
       if (!f.clamp_y) { dy += dty * zc / zc; dzc -= dty * zc * py / (zc * zc); }
       const double gmx = g2[2 * i], gmy = g2[2 * i + 1];
