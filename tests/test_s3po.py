@@ -111,6 +111,33 @@ def test_trainable_gaussians_keep_adam_state_aligned_through_edits():
     assert not tg.seen(np.zeros(0, np.int64)).any()
 
 
+def test_restarted_optimizer_takes_full_first_steps():
+    """After a phase of large gradients Adam's moments keep pushing the old way and damp small new gradients;
+    restart_optimizer forgets them, so the next steps move each colour by its learning rate along the new
+    gradient's sign (Adam's first steps)."""
+    lr = 0.01
+    tg = TrainableGaussians({"means": 0.0, "scales": 0.0, "rotations": 0.0, "opacities": 0.0, "colors": lr})
+    tg.add(np.zeros((4, 3)), np.full(4, 0.1), np.full((4, 3), 0.5), 0.5, kf=0)
+    w = torch.tensor([1.0, -1.0, 2.0, -2.0])[:, None]
+    for _ in range(20):  # a phase with gradients 1000x larger
+        (1000 * tg.colors * w).sum().backward()
+        tg.step()
+    before = tg.colors.detach().clone()
+    (-1e-3 * tg.colors * w).sum().backward()  # a new phase: small gradients, the other way
+    tg.step()
+    old = (tg.colors.detach() - before) * torch.sign(w)  # the old moments still push the old way (< 0)
+    assert float(old.max()) < -0.5 * lr
+    tg.restart_optimizer()
+    assert not tg.opt.state
+    for _ in range(2):  # the restart also forgets the step count
+        before = tg.colors.detach().clone()
+        (-1e-3 * tg.colors * w).sum().backward()
+        tg.step()
+        np.testing.assert_allclose((tg.colors.detach() - before).numpy(), (lr * torch.sign(w)).expand(4, 3).numpy(),
+                                   rtol=1e-3)
+        assert tg.opt.state[tg.raw["colors"]]["exp_avg"].shape == (4, 3)
+
+
 def test_densify_clones_small_and_splits_large_hot_gaussians():
     tg = TrainableGaussians({"means": 0.01, "scales": 0.01, "rotations": 0.01, "opacities": 0.01, "colors": 0.01})
     tg.add(np.array([[0, 0, 5.0], [1, 0, 5.0], [2, 0, 5.0]]), np.array([0.01, 1.0, 0.01]), np.full((3, 3), 0.5), 0.5, 0)

@@ -161,6 +161,11 @@ class TrainableGaussians:
         with torch.no_grad():
             self.raw["colors"].clamp_(0, 1)
 
+    def restart_optimizer(self):
+        """Forget Adam's moments (a new optimisation phase): its first step then moves each raw parameter by
+        its learning rate along the gradient's sign, whatever the earlier gradients were."""
+        self.opt.state.clear()
+
     def accumulate_grad(self, projected, width: int, height: int, index=None):
         """3DGS densification statistic: the norm of the NDC-space gradient of each visible 2D mean
         (``index``: the Gaussians ``projected`` holds, a frustum-culled render's ``RenderOutput.index``)."""
