@@ -233,11 +233,12 @@ def render_parity(run, data=None, frames: int = 3, samples: int = 32, scale: flo
     scene.world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
     gm = GaussianMap.load_ply(run / "map.ply")
     from slam_core.data import open_sequence
+    from slam_core.metrics.evaluate import evenly_spaced
 
     seq_cam = open_sequence(b.info["data"]).camera  # the sequence the bundle resolved (it has a camera)
     cam = seq_cam.resized(W, H) if (W, H) != (seq_cam.width, seq_cam.height) else seq_cam
     T_est, ids = np.asarray(b.T_world_cam), np.asarray(b.frame_ids)  # OpenCV axes, as in trajectory.txt
-    pick = np.unique(np.linspace(0, len(ids) - 1, frames).round().astype(int))
+    pick = evenly_spaced(list(range(len(ids))), frames)  # evenly spaced, first and last included
     modes = (("splats", dict(splats=True, srgb=True)), ("splats-linear", dict(splats=True, srgb=False)),
              ("ellipsoids", dict(splats=False, srgb=False)))
     rows = []

@@ -219,15 +219,15 @@ def test_the_map_is_aligned_with_the_orientations_where_a_straight_path_leaves_i
     assert res["ate_rmse_m"] == pytest.approx(np.sqrt(np.mean(np.sum((T_est[:, :3, 3] @ R0.T + t0 - T[:, :3, 3]) ** 2, 1))))
 
 
-def test_held_out_frames_spread_over_the_whole_sequence():
-    from slam_core.metrics.evaluate import held_out_frames
+def test_evenly_spaced_spread_over_the_whole_sequence():
+    from slam_core.metrics.evaluate import evenly_spaced
 
     cands = [k for k in range(200) if k % 3]  # 133 non-keyframes
-    pick = held_out_frames(cands, 30)
+    pick = evenly_spaced(cands, 30)
     assert len(pick) == 30 and pick[0] == cands[0] and pick[-1] == cands[-1]
     assert all(p in cands for p in pick) and pick == sorted(set(pick))
     gaps = np.diff([cands.index(p) for p in pick])
     assert gaps.min() >= 4 and gaps.max() <= 5  # even steps of 132 / 29 candidates
-    assert held_out_frames(cands[:7], 30) == cands[:7]
-    assert held_out_frames(cands, 0) == [] and held_out_frames([], 5) == []
-    assert held_out_frames([4, 9], 1) == [4]
+    assert evenly_spaced(cands[:7], 30) == cands[:7]
+    assert evenly_spaced(cands, 0) == [] and evenly_spaced([], 5) == []
+    assert evenly_spaced([4, 9], 1) == [4]

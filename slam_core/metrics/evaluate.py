@@ -131,10 +131,10 @@ def check_run_sequence(run: Path, seq) -> None:
                               f"(different {', '.join(diff)})")
 
 
-def held_out_frames(candidates: list[int], n: int) -> list[int]:
-    """At most ``n`` of the non-keyframes, evenly spaced over the whole sequence (first and last included):
-    the first ``n`` alone would measure the map only where the run began (a 200-frame drive's first 30
-    non-keyframes lie in its first ~60 frames)."""
+def evenly_spaced(candidates: list[int], n: int) -> list[int]:
+    """At most ``n`` of ``candidates``, evenly spaced over them (first and last included). The held-out renders
+    take their non-keyframes so: the first ``n`` alone would measure the map only where the run began (a
+    200-frame drive's first 30 non-keyframes lie in its first ~60 frames)."""
     if n <= 0 or not candidates:
         return []
     if len(candidates) <= n:
@@ -218,7 +218,7 @@ def evaluate_run(run: Path, seq, align: str = "sim3", max_render_frames: int = 3
         # held-out frames rendered from the estimated poses
         import torch
 
-        held = held_out_frames([k for k in range(len(t_est)) if k not in keyframes and k in frame_of_est],
+        held = evenly_spaced([k for k in range(len(t_est)) if k not in keyframes and k in frame_of_est],
                                max_render_frames)
         if held and len(gm):
             ps, ss, lp = [], [], []
