@@ -33,6 +33,41 @@ def test_couch_finds_the_sofa():
     assert cosine_scores(edge[None], q)[0] < cosine_scores(mid[None], q)[0]
 
 
+def _numpy_bilinear(grid, stride, offset, uv):
+    """FeatureMap.sample as NumPy wrote it before it was compiled: the reference."""
+    h, w, _ = grid.shape
+    x = np.clip((uv[:, 0] - offset) / stride, 0, w - 1)
+    y = np.clip((uv[:, 1] - offset) / stride, 0, h - 1)
+    x0 = np.minimum(np.floor(x).astype(int), w - 2 if w > 1 else 0)
+    y0 = np.minimum(np.floor(y).astype(int), h - 2 if h > 1 else 0)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    a, b = (x - x0)[:, None].astype(np.float32), (y - y0)[:, None].astype(np.float32)
+    g = grid.reshape(h * w, -1)
+    f = g[y0 * w + x0] * ((1 - a) * (1 - b))
+    f += g[y0 * w + x1] * (a * (1 - b))
+    f += g[y1 * w + x0] * ((1 - a) * b)
+    f += g[y1 * w + x1] * (a * b)
+    f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+    return f
+
+
+@pytest.mark.parametrize("dim", [384, 64, 5, 130])
+def test_compiled_sampling_equals_numpys_to_the_bit(dim):
+    from slam_core.features import FeatureMap
+
+    rng = np.random.default_rng(dim)
+    grid = rng.normal(size=(12, 16, dim)).astype(np.float32)
+    uv = np.c_[rng.uniform(-10, 80, 5000), rng.uniform(-10, 60, 5000)]  # outside the grid too: clamped
+    uv[:4] = [[2.0, 2.0], [62.0, 46.0], [2.0, 46.0], [3.0, 5.0]]
+    fm = FeatureMap(grid, 4.0, 2.0)
+    out = fm.sample(uv)
+    assert out.dtype == np.float32 and out.shape == (5000, dim)
+    assert np.array_equal(out, _numpy_bilinear(grid, 4.0, 2.0, uv))
+    np.testing.assert_allclose(out[0], grid[0, 0] / np.linalg.norm(grid[0, 0]), atol=1e-6)
+    assert FeatureMap(grid[:1, :1], 4.0, 2.0).sample(uv[:3]).shape == (3, dim)  # a one-cell grid
+    assert fm.sample(np.zeros((0, 2))).shape == (0, dim)
+
+
 def test_label_features_need_labels():
     f = label_frame()
     f.class_id = None

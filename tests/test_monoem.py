@@ -48,6 +48,162 @@ def test_em_step_pulls_the_map_onto_the_observed_surface():
     assert un_far.all() and un_tilt.all()
 
 
+def test_compiled_em_pairs_equal_the_numpy_formulas():
+    """The E-step's per-pair terms (csrc/monoem_cpu.cpp) against the NumPy einsums they replaced: distances
+    and cosines to rounding, the feature cosine exactly where both gates pass and 0 elsewhere; any thread count
+    gives the same bytes."""
+    from slam_core.geometry.rotations import matrix_from_quat_wxyz
+    from slam_core.raster._ext import load
+
+    rng = np.random.default_rng(3)
+    n, m, k, dim = 3000, 500, 8, 384
+    P = rng.normal(size=(n, 3))
+    N = rng.normal(size=(n, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    mu = rng.normal(size=(m, 3))
+    nn = rng.integers(0, m, (n, k))
+    cand = np.unique(nn)
+    at = np.searchsorted(cand, nn)
+    q = rng.normal(size=(len(cand), 4))
+    Rg = matrix_from_quat_wxyz(torch.tensor(q / np.linalg.norm(q, axis=1, keepdims=True))).numpy()
+    lam = rng.uniform(0.01, 1, (len(cand), 3)) ** 2
+    nrm = rng.normal(size=(len(cand), 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    sig2 = rng.uniform(1e-4, 1e-2, n)
+    fo = rng.normal(size=(n, dim)).astype(np.float32)
+    F = rng.normal(size=(m, dim)).astype(np.float32)
+    chi2, cosg = 30.0, 0.2
+
+    d = P[:, None, :] - mu[nn]
+    dl = np.einsum("nkji,nkj->nki", Rg[at], d)
+    d2_ref = np.sum(dl * dl / (lam[at] + sig2[:, None, None]), axis=2)
+    ncos_ref = np.einsum("ni,nki->nk", N, nrm[at])
+    gate = (d2_ref < chi2) & (ncos_ref > cosg)
+    fcos_ref = np.where(gate, np.einsum("nd,nkd->nk", fo.astype(np.float64), F[nn].astype(np.float64)), 0.0)
+    assert 0.05 < gate.mean() < 0.95  # both gates matter in this draw
+
+    t = torch.from_numpy
+    ext = load()
+    outs = []
+    for threads in (1, 2):
+        prev = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            outs.append([o.numpy() for o in ext.em_pairs(t(P), t(N), t(sig2), t(nn), t(at), t(mu), t(Rg), t(lam),
+                                                        t(nrm), t(fo), t(F), chi2, cosg)])
+        finally:
+            torch.set_num_threads(prev)
+    d2, ncos, fcos = outs[0]
+    assert np.allclose(d2, d2_ref, rtol=1e-12, atol=0) and np.allclose(ncos, ncos_ref, rtol=0, atol=1e-14)
+    gate_k = (d2 < chi2) & (ncos > cosg)
+    assert np.array_equal(gate_k, gate)
+    assert np.all(fcos[~gate] == 0) and np.allclose(fcos, fcos_ref, rtol=0, atol=1e-3)
+    assert all(np.array_equal(a, b) for a, b in zip(outs[0], outs[1]))
+    # without features: no feature term; a bad index is refused
+    empty = torch.empty(0, dtype=torch.float32)
+    _, _, f0 = ext.em_pairs(t(P), t(N), t(sig2), t(nn), t(at), t(mu), t(Rg), t(lam), t(nrm), empty, empty, chi2, cosg)
+    assert not f0.numpy().any()
+    bad = nn.copy()
+    bad[5, 2] = m
+    with pytest.raises(RuntimeError, match="index out of range"):
+        ext.em_pairs(t(P), t(N), t(sig2), t(bad), t(at), t(mu), t(Rg), t(lam), t(nrm), empty, empty, chi2, cosg)
+
+
+def test_compiled_m_step_sums_are_numpys_bincounts_to_the_bit():
+    from slam_core.raster._ext import load
+
+    rng = np.random.default_rng(11)
+    n, m, k = 4000, 700, 8
+    P, C, N = rng.normal(size=(n, 3)), rng.uniform(0, 1, (n, 3)), rng.normal(size=(n, 3))
+    conf = rng.uniform(0.2, 1, n).astype(np.float32)
+    fuse = rng.uniform(size=n) < 0.7
+    nn = rng.integers(0, m - 50, (n, k))  # the last 50 Gaussians get nothing
+    r = rng.dirichlet(np.ones(k), n)
+    mu = rng.normal(size=(m, 3))
+    # the NumPy code the kernel replaced (gmm.em_step before csrc/monoem_cpu.cpp)
+    w = r[fuse] * conf[fuse, None]
+    idx, wf = nn[fuse].ravel(), w.ravel()
+    X = np.repeat(P[fuse], k, axis=0)
+    Dx = X - mu[idx]
+    ref = [np.bincount(idx, wf, minlength=m)]
+    ref += [np.bincount(idx, wf * X[:, c], minlength=m) for c in range(3)]
+    ref += [np.bincount(idx, wf * Dx[:, a] * Dx[:, b], minlength=m) for a, b in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
+    ref += [np.bincount(idx, wf * np.repeat(C[fuse][:, c], k), minlength=m) for c in range(3)]
+    ref += [np.bincount(idx, wf * np.repeat(N[fuse][:, c], k), minlength=m) for c in range(3)]
+    t = torch.from_numpy
+    out = load().em_accumulate(t(P), t(C), t(N), t(conf.astype(np.float64)), t(fuse), t(nn), t(r), t(mu)).numpy()
+    assert out.shape == (m, 16) and np.array_equal(out, np.stack(ref, 1)) and not out[-50:].any()
+
+
+def test_compiled_robust_sim3_equals_the_numpy_fit():
+    """The coarse alignment's trimmed Umeyama (moments and the 80th-percentile trim compiled) against the
+    NumPy loop it replaced: the same kept pairs, the same Sim(3) to rounding, with and without scale."""
+    from slam_core.geometry.lie import umeyama
+    from slam_core.monoem.pipeline import _robust_sim3
+    from slam_core.geometry.rotations import matrix_from_quat_wxyz
+
+    rng = np.random.default_rng(7)
+    src = rng.normal(size=(20001, 3)) + [0, 0, 3]
+    R0 = matrix_from_quat_wxyz(torch.tensor([0.9, 0.1, -0.2, 0.3]) / np.linalg.norm([0.9, 0.1, -0.2, 0.3])).numpy()
+    dst = 1.3 * src @ R0.T + [0.2, -0.1, 0.5] + 0.005 * rng.normal(size=src.shape)
+    dst[::17] += rng.normal(size=dst[::17].shape)  # flying pixels
+    for with_scale in (True, False):
+        keep = np.ones(len(src), bool)
+        for _ in range(3):
+            R, t, s = umeyama(src[keep], dst[keep], with_scale=with_scale)
+            r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
+            keep = r <= np.percentile(r, 80)
+        Rk, tk, sk = _robust_sim3(src, dst, with_scale=with_scale)
+        assert np.allclose(Rk, R, atol=1e-12) and np.allclose(tk, t, atol=1e-12) and abs(sk - s) < 1e-12
+    assert abs(sk - 1.0) == 0 and abs(_robust_sim3(src, dst)[2] - 1.3) < 1e-3
+    with pytest.raises(ValueError, match="N >= 3"):
+        _robust_sim3(src[:2], dst[:2])
+
+
+def _clusters_one_by_one(obs, labels, k, min_scale):
+    """gaussians_from_clusters' rule cluster by cluster (the loop it was before it was vectorised): the reference."""
+    out = []
+    for j in range(k):
+        idx = np.flatnonzero(labels == j)
+        if len(idx) < 3:
+            continue
+        P = obs.pts[idx]
+        mu = P.mean(0)
+        D = P - mu
+        S = D.T @ D / len(idx) + np.eye(3) * min_scale**2
+        wk = np.exp(-0.5 * np.einsum("ni,ij,nj->n", D, np.linalg.inv(S), D))
+        avg = (wk[:, None] * obs.feats[idx]).sum(0)
+        avg /= max(np.linalg.norm(avg), 1e-12)
+        n = obs.normals[idx].mean(0)
+        out.append((mu, S, obs.colors[idx].mean(0), n / np.linalg.norm(n), obs.feats[idx][np.argmax(obs.feats[idx] @ avg)], len(idx)))
+    return out
+
+
+def test_clusters_become_gaussians_as_one_by_one():
+    rng = np.random.default_rng(5)
+    n, k = 6000, 400
+    labels = rng.integers(0, k, n)
+    labels[labels % 37 == 0] = 1  # empty clusters, and some of one or two points
+    labels[:3] = [2 * 37, 3 * 37, 3 * 37]
+    P = rng.normal(size=(k, 3))[labels] + 0.02 * rng.normal(size=(n, 3))
+    N = rng.normal(size=(n, 3)) * 0.1 + [0, 0, 1]
+    feats = rng.normal(size=(n, 16)).astype(np.float32)
+    obs = Observation(P, N / np.linalg.norm(N, axis=1, keepdims=True), rng.uniform(0, 1, (n, 3)), np.ones(n),
+                      np.zeros((n, 2)), feats, P[:, 2].copy())
+    gm = gmm.gaussians_from_clusters(obs, labels, np.zeros((k, 3)), 0.005, kf=4)
+    ref = _clusters_one_by_one(obs, labels, k, 0.005)
+    assert len(gm) == len(ref) and len(ref) < k - 10
+    mu, S, col, nrm, f, cnt = (np.array(v) for v in zip(*ref))
+    np.testing.assert_allclose(gm.means.numpy(), mu, atol=1e-6)
+    np.testing.assert_allclose(gm.colors.numpy(), col, atol=1e-6)
+    np.testing.assert_array_equal(gm.features.numpy(), f)
+    np.testing.assert_array_equal(gm.weight.numpy(), cnt)
+    np.testing.assert_allclose(gm.covariances().numpy(), S, atol=1e-7)
+    np.testing.assert_allclose(gm.normals.numpy(), gmm._normals_from_cov(S, nrm), atol=1e-5)
+    assert np.all(gm.kf_birth.numpy() == 4)
+    assert gmm.gaussians_from_clusters(obs, np.arange(n) % (n // 2), np.zeros((n // 2, 3)), 0.005, 0) is None
+
+
 def test_kmeans_initialisation_counts():
     obs = plane_obs(n=2560)
     centres, labels = gmm.kmeans(obs.pts, 2560 // 128, seed=1)

@@ -31,35 +31,18 @@ class FeatureMap:
     stride: float
     offset: float
 
-    CHUNK = 512  # points per block of sample()
-
     def sample(self, uv: np.ndarray) -> np.ndarray:
-        """Bilinear features at pixels uv [M, 2] -> [M, D] (re-normalised)."""
-        uv = np.asarray(uv, np.float64)
-        h, w, _ = self.grid.shape
-        x = np.clip((uv[:, 0] - self.offset) / self.stride, 0, w - 1)
-        y = np.clip((uv[:, 1] - self.offset) / self.stride, 0, h - 1)
-        x0, y0 = np.minimum(np.floor(x).astype(int), w - 2 if w > 1 else 0), np.minimum(np.floor(y).astype(int), h - 2 if h > 1 else 0)
-        x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-        a, b = (x - x0)[:, None], (y - y0)[:, None]
-        g = self.grid.reshape(h * w, -1)
-        a, b = a.astype(np.float32), b.astype(np.float32)
-        corners = ((y0 * w + x0, (1 - a) * (1 - b)), (y0 * w + x1, a * (1 - b)), (y1 * w + x0, (1 - a) * b),
-                   (y1 * w + x1, a * b))
-        out = np.empty((len(uv), g.shape[1]), g.dtype)
-        tmp = np.empty((min(len(uv), self.CHUNK), g.shape[1]), g.dtype)
-        for c0 in range(0, len(uv), self.CHUNK):  # row blocks that stay in cache (the same values as whole arrays)
-            c1 = min(c0 + self.CHUNK, len(uv))
-            f, t = out[c0:c1], tmp[:c1 - c0]
-            (i0, w0), rest = corners[0], corners[1:]
-            np.take(g, i0[c0:c1], axis=0, out=f, mode="clip")  # indices in range: no buffer
-            f *= w0[c0:c1]
-            for idx, wt in rest:
-                np.take(g, idx[c0:c1], axis=0, out=t, mode="clip")
-                t *= wt[c0:c1]
-                f += t
-            f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
-        return out.astype(np.float32, copy=False)
+        """Bilinear features at pixels uv [M, 2] -> [M, D] (re-normalised; float32). The cell coordinates are
+        clamped to the grid; the four corner weights are float32, and the corners are added in the order
+        (x0, y0), (x1, y0), (x0, y1), (x1, y1). Compiled (csrc/monoem_cpu.cpp: a fused loop in place of four
+        gathers of [M, D] temporaries), with NumPy's rounding (tests/test_features.py compares bits)."""
+        import torch
+
+        from slam_core.raster._ext import load
+
+        uv = np.ascontiguousarray(np.asarray(uv, np.float64).reshape(-1, 2))
+        grid = torch.from_numpy(np.ascontiguousarray(self.grid, np.float32))
+        return load().feature_sample(grid, torch.from_numpy(uv), float(self.stride), float(self.offset)).numpy()
 
 
 _TEXT_MODEL = None

@@ -69,9 +69,13 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndar
         raise ValueError("umeyama needs two [N, 3] arrays with N >= 3")
     mu_s, mu_d = src.mean(0), dst.mean(0)
     xs, xd = src - mu_s, dst - mu_d
-    cov = xd.T @ xs / len(src)
-    R, D, S = _polar_rotation(cov)
-    var_s = (xs**2).sum() / len(src)
+    return umeyama_from_moments(mu_s, mu_d, xd.T @ xs / len(src), (xs**2).sum() / len(src), with_scale)
+
+
+def umeyama_from_moments(mu_s, mu_d, cov, var_s, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:
+    """Umeyama's (s, R, t) from the pairs' moments: the means, the cross-covariance ``cov`` =
+    mean((dst - mu_d)(src - mu_s)^T) and ``var_s`` = mean(|src - mu_s|^2). Returns R, t, s."""
+    R, D, S = _polar_rotation(np.asarray(cov, np.float64))
     s = float(np.trace(np.diag(D) @ S) / var_s) if with_scale else 1.0
     t = mu_d - s * R @ mu_s
     return R, t, s

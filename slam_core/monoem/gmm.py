@@ -52,50 +52,49 @@ def _normals_from_cov(S: np.ndarray, hint: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
-def _feature_pick(feats_members: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """The member feature closest (cosine) to the weighted average of the members' features."""
-    avg = (weights[:, None] * feats_members).sum(0)
-    avg /= max(np.linalg.norm(avg), 1e-12)
-    return feats_members[int(np.argmax(feats_members @ avg))]
-
-
 def gaussians_from_clusters(obs: Observation, labels: np.ndarray, centres: np.ndarray, min_scale: float,
                             kf: int) -> GaussianMap:
-    """One Gaussian per non-empty cluster: mean, covariance, colour, normal, feature of its points."""
+    """One Gaussian per cluster of at least 3 points: the mean, covariance (+ min_scale^2 I), colour and normal
+    of its points, and the feature of the member closest (cosine) to the members' average weighted by their
+    Mahalanobis kernel exp(-d^2 / 2) (the first such member on a tie). Vectorised over clusters (segment sums
+    over the points sorted by cluster)."""
     k = len(centres)
-    out = {"means": [], "cov": [], "colors": [], "normals": [], "feats": [], "count": []}
     order = np.argsort(labels, kind="stable")
-    bounds = np.searchsorted(labels[order], np.arange(k + 1))
-    for j in range(k):
-        idx = order[bounds[j]:bounds[j + 1]]
-        if len(idx) < 3:
-            continue
-        P = obs.pts[idx]
-        mu = P.mean(0)
-        D = P - mu
-        S = D.T @ D / len(idx) + np.eye(3) * min_scale**2
-        # Mahalanobis kernel weights of the members for the feature rule
-        Si = np.linalg.inv(S)
-        wk = np.exp(-0.5 * np.einsum("ni,ij,nj->n", D, Si, D))
-        n = obs.normals[idx].mean(0)
-        out["means"].append(mu)
-        out["cov"].append(S)
-        out["colors"].append(obs.colors[idx].mean(0))
-        out["normals"].append(n / max(np.linalg.norm(n), 1e-12))
-        out["count"].append(len(idx))
-        if obs.feats is not None:
-            out["feats"].append(_feature_pick(obs.feats[idx], wk))
-    if not out["means"]:
+    lab = labels[order]
+    cnt = np.bincount(lab, minlength=k)
+    keep = cnt >= 3
+    if not keep.any():
         return None
-    covs = np.array(out["cov"])
+    o = order[keep[lab]]                         # the kept clusters' points, cluster by cluster
+    g = (np.cumsum(keep) - 1)[labels[o]]         # their cluster's row among the kept ones (ascending)
+    n_j = cnt[keep]
+    starts = np.concatenate([[0], np.cumsum(n_j)[:-1]])
+    seg = lambda a: np.add.reduceat(a, starts, axis=0)  # noqa: E731  (per-cluster sums; no segment is empty)
+    P = obs.pts[o]
+    means = seg(P) / n_j[:, None]
+    D = P - means[g]
+    covs = seg(D[:, :, None] * D[:, None, :]) / n_j[:, None, None] + np.eye(3) * min_scale**2
+    colors = seg(obs.colors[o]) / n_j[:, None]
+    nsum = seg(obs.normals[o])
+    normals = nsum / np.maximum(np.linalg.norm(nsum, axis=1, keepdims=True), 1e-12)
+    feats = None
+    if obs.feats is not None:  # the feature rule: Mahalanobis kernel weights of the members
+        wk = np.exp(-0.5 * np.einsum("ni,nij,nj->n", D, np.linalg.inv(covs)[g], D))
+        F = obs.feats[o]
+        avg = seg(wk[:, None] * F)
+        avg /= np.maximum(np.linalg.norm(avg, axis=1, keepdims=True), 1e-12)
+        score = np.einsum("nd,nd->n", F, avg[g])
+        best = np.maximum.reduceat(score, starts)
+        first = np.flatnonzero(score == best[g])
+        feats = F[first[np.unique(g[first], return_index=True)[1]]]
     scales, quats = _cov_to_scale_rot(covs, min_scale)
-    out["normals"] = list(_normals_from_cov(covs, np.array(out["normals"])))
+    normals = _normals_from_cov(covs, normals)
     gm = GaussianMap.create(
-        torch.tensor(np.array(out["means"]), dtype=torch.float32), scales=torch.tensor(scales, dtype=torch.float32),
-        rotations=torch.tensor(quats, dtype=torch.float32), colors=torch.tensor(np.array(out["colors"]), dtype=torch.float32),
-        opacities=torch.full((len(out["means"]),), 0.95), normals=torch.tensor(np.array(out["normals"]), dtype=torch.float32),
-        features=torch.tensor(np.array(out["feats"]), dtype=torch.float32) if out["feats"] else None, kf_birth=kf)
-    gm.weight += torch.tensor(out["count"], dtype=torch.float32)
+        torch.tensor(means, dtype=torch.float32), scales=torch.tensor(scales, dtype=torch.float32),
+        rotations=torch.tensor(quats, dtype=torch.float32), colors=torch.tensor(colors, dtype=torch.float32),
+        opacities=torch.full((len(means),), 0.95), normals=torch.tensor(normals, dtype=torch.float32),
+        features=torch.tensor(np.asarray(feats), dtype=torch.float32) if feats is not None else None, kf_birth=kf)
+    gm.weight += torch.tensor(n_j, dtype=torch.float32)
     gm.n_obs += 1
     return gm
 
@@ -125,21 +124,23 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     lam = lam ** 2
     z = obs.z if obs.z is not None else np.ones(n)
     sig2 = (params.point_sigma_rel * z) ** 2 + params.min_scale**2  # measurement noise grows with depth
-    d = obs.pts[:, None, :] - mu[nn]
-    # (Sigma_j + sigma_i^2 I)^-1 in Sigma_j's eigenbasis: d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2)
-    dl = np.einsum("nkji,nkj->nki", Rg[at], d)
-    d2 = np.sum(dl * dl / (lam[at] + sig2[:, None, None]), axis=2)
-    ncos = np.einsum("ni,nki->nk", obs.normals, nrm[at])
+    # per pair (compiled, csrc/monoem_cpu.cpp): the Mahalanobis distance under (Sigma_j + sigma_i^2 I), in
+    # Sigma_j's eigenbasis d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2); the normals' cosine; and the
+    # features' cosine where both gates pass (the only pairs whose score reads it)
+    from slam_core.raster._ext import load
+
+    use_feats = obs.feats is not None and gm.features is not None
+    f64 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float64))  # noqa: E731
+    empty = torch.empty(0, dtype=torch.float32)
+    d2, ncos, fcos = (t.numpy() for t in load().em_pairs(
+        f64(obs.pts), f64(obs.normals), f64(sig2), torch.from_numpy(np.ascontiguousarray(nn, np.int64)),
+        torch.from_numpy(np.ascontiguousarray(at, np.int64)), f64(mu), f64(Rg), f64(lam), f64(nrm),
+        torch.from_numpy(np.ascontiguousarray(obs.feats, np.float32)) if use_feats else empty,
+        gm.features.detach().contiguous() if use_feats else empty,
+        float(params.gate_chi2), float(np.cos(np.radians(params.gate_normal_deg)))))
     gate = (d2 < params.gate_chi2) & (ncos > np.cos(np.radians(params.gate_normal_deg)))
     score = -0.5 * d2 + params.w_normal * ncos
-    if obs.feats is not None and gm.features is not None:  # feature similarity of the pairs that pass the gates
-        F = gm.features.numpy()
-        fo = np.asarray(obs.feats, np.float32)
-        pi, pc = np.nonzero(gate)
-        fcos = np.zeros(gate.shape, np.float32)
-        for a in range(0, len(pi), 1024):  # in chunks that stay in cache: [chunk, D] temporaries, not [pairs, D]
-            i, c = pi[a:a + 1024], pc[a:a + 1024]
-            fcos[i, c] = np.einsum("nd,nd->n", fo[i], F[nn[i, c]])
+    if use_feats:
         score = score + params.w_feature * fcos
     score = np.where(gate, score, -np.inf)
     best = score.max(1)
@@ -151,23 +152,19 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     q = np.where(has, np.exp(-0.5 * np.where(gate, d2, np.inf).min(1)), 0.0)
     fuse = has & (q >= params.min_quality)
     unexplained = ~has
-    w = r[fuse] * obs.conf[fuse, None]
-    idx = nn[fuse].ravel()
-    wf = w.ravel()
+    # the weighted sums per Gaussian over the fused points' pairs, w = r conf (compiled, csrc/monoem_cpu.cpp: the
+    # np.bincount scatters of every sum in one pass, to the bit)
     m = len(gm)
-    R = np.bincount(idx, wf, minlength=m)
+    sums = load().em_accumulate(f64(obs.pts), f64(obs.colors), f64(obs.normals), f64(obs.conf),
+                                torch.from_numpy(np.ascontiguousarray(fuse)), torch.from_numpy(np.ascontiguousarray(nn, np.int64)),
+                                f64(r), f64(mu)).numpy()
+    R = sums[:, 0]
     touched = R > 1e-9
     if not touched.any():
         return gm, unexplained, {"fused": 0}
-    X = np.repeat(obs.pts[fuse], k, axis=0)
-    sx = np.stack([np.bincount(idx, wf * X[:, c], minlength=m) for c in range(3)], 1)
-    xbar = sx[touched] / R[touched, None]
-    Dx = X - mu[idx]
+    xbar = sums[touched, 1:4] / R[touched, None]
     # scatter of the assigned points around the current mean (tangential isotropy comes from it)
-    Sx = np.zeros((m, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            Sx[:, a, b] = Sx[:, b, a] = np.bincount(idx, wf * Dx[:, a] * Dx[:, b], minlength=m)
+    Sx = sums[:, 4:10][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(m, 3, 3)
     Sx = Sx[touched] / R[touched, None, None]
     rows_t = np.nonzero(touched)[0]
     at_t = np.searchsorted(cand, rows_t)                     # touched rows are candidates
@@ -184,10 +181,8 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     Dn = xbar - mu[touched]
     Sc = Sx - np.einsum("ni,nj->nij", Dn, Dn)  # scatter around xbar
     new_S = (1 - eta)[:, None, None] * S_t + eta[:, None, None] * (Sc + params.min_scale**2 * np.eye(3))
-    cx = np.stack([np.bincount(idx, wf * np.repeat(obs.colors[fuse][:, c], k), minlength=m) for c in range(3)], 1)
-    nx = np.stack([np.bincount(idx, wf * np.repeat(obs.normals[fuse][:, c], k), minlength=m) for c in range(3)], 1)
-    cbar = cx[touched] / R[touched, None]
-    nbar = nx[touched] / R[touched, None]
+    cbar = sums[touched, 10:13] / R[touched, None]
+    nbar = sums[touched, 13:16] / R[touched, None]
     new_c = (1 - eta)[:, None] * col_t + eta[:, None] * cbar
     new_n = (1 - eta)[:, None] * n_t + eta[:, None] * nbar
     new_n = _normals_from_cov(new_S, new_n)  # the flat axis of the updated covariance

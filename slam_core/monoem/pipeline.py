@@ -9,7 +9,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from slam_core.gaussians import GaussianMap
-from slam_core.geometry.lie import umeyama
+from slam_core.geometry.lie import umeyama_from_moments
 from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, sim3_to_rigid, transform_points
 from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
@@ -22,12 +22,24 @@ from slam_core.slam.results import FrameResult, FrameStatus
 
 def _robust_sim3(src, dst, iters=3, with_scale=True):
     """Umeyama Sim(3) (SE(3), s = 1, without ``with_scale``) on pixel-aligned point pairs with trimming of the
-    worst 20% (flying pixels)."""
-    keep = np.ones(len(src), bool)
-    for _ in range(iters):
-        R, t, s = umeyama(src[keep], dst[keep], with_scale=with_scale)
-        r = np.linalg.norm(s * src @ R.T + t - dst, axis=1)
-        keep = r <= np.percentile(r, 80)
+    worst 20% (flying pixels): ``iters`` fits, each on the pairs within the 80th percentile of the previous
+    fit's residuals. The moments and the trimming run in the compiled extension (csrc/monoem_cpu.cpp: one
+    pass each over the ~25k pairs where NumPy made a dozen), the 3 x 3 solve here."""
+    import torch
+
+    from slam_core.raster._ext import load
+
+    ext = load()
+    S = torch.from_numpy(np.ascontiguousarray(src, np.float64))
+    D = torch.from_numpy(np.ascontiguousarray(dst, np.float64))
+    keep = torch.ones(len(S), dtype=torch.bool)
+    for it in range(iters):
+        m = ext.sim3_moments(S, D, keep).numpy()
+        if m[0] < 3:
+            raise ValueError("umeyama needs two [N, 3] arrays with N >= 3")
+        R, t, s = umeyama_from_moments(m[1:4], m[4:7], m[7:16].reshape(3, 3), m[16], with_scale)
+        if it + 1 < iters:  # the last fit's own trim would be unused
+            keep = ext.sim3_trim(S, D, torch.from_numpy(np.ascontiguousarray(s * R)), torch.from_numpy(t), 80.0)
     return R, t, s
 
 
@@ -47,9 +59,13 @@ def _open3d_serial():
         o3d.utility.set_max_threads(prev)
 
 
-def _colored_icp(*args, **kw):
+def _colored_icp(*args, backend: str = "native", **kw):
+    """The coloured ICP; Open3D's serially (``_open3d_serial``). The native one never imports Open3D (its
+    import, ~1.3 s, was booked to the first frame's fine ICP)."""
+    if backend != "open3d":
+        return colored_icp(*args, backend=backend, **kw)
     with _open3d_serial():
-        return colored_icp(*args, **kw)
+        return colored_icp(*args, backend=backend, **kw)
 
 
 def _map_samples(gm: GaussianMap, lo, hi) -> PointSet:
