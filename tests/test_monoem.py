@@ -179,7 +179,9 @@ def _clusters_one_by_one(obs, labels, k, min_scale):
     return out
 
 
-def test_clusters_become_gaussians_as_one_by_one():
+@pytest.mark.parametrize("chunk", [8192, 500])
+def test_clusters_become_gaussians_as_one_by_one(chunk, monkeypatch):
+    monkeypatch.setattr(gmm, "CLUSTER_CHUNK", chunk)  # one block of clusters, and many
     rng = np.random.default_rng(5)
     n, k = 6000, 400
     labels = rng.integers(0, k, n)

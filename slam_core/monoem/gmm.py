@@ -13,6 +13,7 @@ from slam_core.geometry.rotations import quat_wxyz_from_matrix
 from slam_core.slam.points import Observation
 
 CHI2_3_99 = 11.34
+CLUSTER_CHUNK = 8192  # points per block of gaussians_from_clusters' feature rule
 
 
 def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -80,13 +81,21 @@ def gaussians_from_clusters(obs: Observation, labels: np.ndarray, centres: np.nd
     feats = None
     if obs.feats is not None:  # the feature rule: Mahalanobis kernel weights of the members
         wk = np.exp(-0.5 * np.einsum("ni,nij,nj->n", D, np.linalg.inv(covs)[g], D))
-        F = obs.feats[o]
-        avg = seg(wk[:, None] * F)
-        avg /= np.maximum(np.linalg.norm(avg, axis=1, keepdims=True), 1e-12)
-        score = np.einsum("nd,nd->n", F, avg[g])
-        best = np.maximum.reduceat(score, starts)
-        first = np.flatnonzero(score == best[g])
-        feats = F[first[np.unique(g[first], return_index=True)[1]]]
+        ends = starts + n_j
+        feats = np.empty((len(n_j), obs.feats.shape[1]), obs.feats.dtype)
+        c0 = 0
+        while c0 < len(n_j):  # whole clusters, ~CLUSTER_CHUNK points at a time: [points, D] float64 temporaries stay small
+            c1 = max(c0 + 1, int(np.searchsorted(ends, starts[c0] + CLUSTER_CHUNK, side="right")))
+            a, b = starts[c0], ends[c1 - 1]
+            F = obs.feats[o[a:b]]
+            gl = g[a:b] - c0
+            avg = np.add.reduceat(wk[a:b, None] * F, starts[c0:c1] - a, axis=0)
+            avg /= np.maximum(np.linalg.norm(avg, axis=1, keepdims=True), 1e-12)
+            score = np.einsum("nd,nd->n", F, avg[gl])
+            best = np.maximum.reduceat(score, starts[c0:c1] - a)
+            first = np.flatnonzero(score == best[gl])
+            feats[c0:c1] = F[first[np.unique(gl[first], return_index=True)[1]]]
+            c0 = c1
     scales, quats = _cov_to_scale_rot(covs, min_scale)
     normals = _normals_from_cov(covs, normals)
     gm = GaussianMap.create(
