@@ -110,8 +110,7 @@ torch::Tensor sim3_trim(torch::Tensor src, torch::Tensor dst, torch::Tensor A, t
   const double* M = A.data_ptr<double>();
   const double* T = t.data_ptr<double>();
   std::vector<double> r(n);
-#pragma omp parallel for schedule(static)
-  for (int64_t i = 0; i < n; ++i) {
+  for (int64_t i = 0; i < n; ++i) {  // serial: ~25k residuals are less work than an OpenMP region's wake-up on a busy machine
     double e2 = 0;
     for (int a = 0; a < 3; ++a) {
       const double e = M[3 * a] * S[3 * i] + M[3 * a + 1] * S[3 * i + 1] + M[3 * a + 2] * S[3 * i + 2] + T[a] - D[3 * i + a];
