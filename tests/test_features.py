@@ -66,6 +66,8 @@ def test_compiled_sampling_equals_numpys_to_the_bit(dim):
     np.testing.assert_allclose(out[0], grid[0, 0] / np.linalg.norm(grid[0, 0]), atol=1e-6)
     assert FeatureMap(grid[:1, :1], 4.0, 2.0).sample(uv[:3]).shape == (3, dim)  # a one-cell grid
     assert fm.sample(np.zeros((0, 2))).shape == (0, dim)
+    with pytest.raises(RuntimeError, match="non-finite pixel coordinate"):
+        fm.sample(np.array([[1.0, 2.0], [np.nan, 3.0]]))
 
 
 def test_label_features_need_labels():

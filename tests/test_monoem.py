@@ -158,6 +158,10 @@ def test_compiled_robust_sim3_equals_the_numpy_fit():
     assert abs(sk - 1.0) == 0 and abs(_robust_sim3(src, dst)[2] - 1.3) < 1e-3
     with pytest.raises(ValueError, match="N >= 3"):
         _robust_sim3(src[:2], dst[:2])
+    bad = dst.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(RuntimeError, match="non-finite point pair"):
+        _robust_sim3(src, bad)
 
 
 def _clusters_one_by_one(obs, labels, k, min_scale):

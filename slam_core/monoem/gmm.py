@@ -145,7 +145,7 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
         f64(obs.pts), f64(obs.normals), f64(sig2), torch.from_numpy(np.ascontiguousarray(nn, np.int64)),
         torch.from_numpy(np.ascontiguousarray(at, np.int64)), f64(mu), f64(Rg), f64(lam), f64(nrm),
         torch.from_numpy(np.ascontiguousarray(obs.feats, np.float32)) if use_feats else empty,
-        gm.features.detach().contiguous() if use_feats else empty,
+        gm.features.detach().float().contiguous() if use_feats else empty,
         float(params.gate_chi2), float(np.cos(np.radians(params.gate_normal_deg)))))
     gate = (d2 < params.gate_chi2) & (ncos > np.cos(np.radians(params.gate_normal_deg)))
     score = -0.5 * d2 + params.w_normal * ncos

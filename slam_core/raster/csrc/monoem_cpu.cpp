@@ -63,6 +63,7 @@ torch::Tensor sim3_moments(torch::Tensor src, torch::Tensor dst, torch::Tensor k
     if (!K[i]) continue;
     cnt += 1;
     for (int a = 0; a < 3; ++a) {
+      TORCH_CHECK(std::isfinite(S[3 * i + a]) && std::isfinite(D[3 * i + a]), "sim3_moments: a non-finite point pair (row ", i, ")");
       ms[a] += S[3 * i + a];
       md[a] += D[3 * i + a];
     }
@@ -118,6 +119,8 @@ torch::Tensor sim3_trim(torch::Tensor src, torch::Tensor dst, torch::Tensor A, t
     }
     r[i] = std::sqrt(e2);
   }
+  for (int64_t i = 0; i < n; ++i)  // a NaN would leave the order statistics undefined: refused, never a silent trim
+    TORCH_CHECK(std::isfinite(r[i]), "sim3_trim: a non-finite point pair (row ", i, ")");
   std::vector<double> sorted(r);
   const double h = (n - 1) * (q / 100.0);
   const int64_t lo = static_cast<int64_t>(std::floor(h));
@@ -228,6 +231,8 @@ torch::Tensor feature_sample(torch::Tensor grid, torch::Tensor uv, double stride
   TORCH_CHECK(h > 0 && w > 0, "feature_sample: an empty grid");
   const float* G = grid.data_ptr<float>();
   const double* UV = uv.data_ptr<double>();
+  for (int64_t i = 0; i < 2 * n; ++i)  // checked here: no exception may leave the parallel loop
+    TORCH_CHECK(std::isfinite(UV[i]), "feature_sample: a non-finite pixel coordinate (row ", i / 2, ")");
   auto out = torch::empty({n, dim}, torch::kFloat32);
   float* O = out.data_ptr<float>();
 #pragma omp parallel for schedule(static, 64)
