@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 
 from slam_core.gaussians import GaussianMap
 from slam_core.monoem.config import EMParams, RasterRefineParams
+from slam_core.raster._ext import load
 from slam_core.geometry.rotations import quat_wxyz_from_matrix
 from slam_core.slam.points import Observation
 
@@ -136,18 +137,18 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     # per pair (compiled, csrc/monoem_cpu.cpp): the Mahalanobis distance under (Sigma_j + sigma_i^2 I), in
     # Sigma_j's eigenbasis d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2); the normals' cosine; and the
     # features' cosine where both gates pass (the only pairs whose score reads it)
-    from slam_core.raster._ext import load
-
     use_feats = obs.feats is not None and gm.features is not None
     f64 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float64))  # noqa: E731
     empty = torch.empty(0, dtype=torch.float32)
-    d2, ncos, fcos = (t.numpy() for t in load().em_pairs(
-        f64(obs.pts), f64(obs.normals), f64(sig2), torch.from_numpy(np.ascontiguousarray(nn, np.int64)),
-        torch.from_numpy(np.ascontiguousarray(at, np.int64)), f64(mu), f64(Rg), f64(lam), f64(nrm),
-        torch.from_numpy(np.ascontiguousarray(obs.feats, np.float32)) if use_feats else empty,
-        gm.features.detach().float().contiguous() if use_feats else empty,
-        float(params.gate_chi2), float(np.cos(np.radians(params.gate_normal_deg)))))
-    gate = (d2 < params.gate_chi2) & (ncos > np.cos(np.radians(params.gate_normal_deg)))
+    cos_gate = float(np.cos(np.radians(params.gate_normal_deg)))
+    ext = load()
+    pts_t, mu_t = f64(obs.pts), f64(mu)
+    nn_t = torch.from_numpy(np.ascontiguousarray(nn, np.int64))
+    d2, ncos, fcos = (t.numpy() for t in ext.em_pairs(
+        pts_t, f64(obs.normals), f64(sig2), nn_t, torch.from_numpy(np.ascontiguousarray(at, np.int64)), mu_t,
+        f64(Rg), f64(lam), f64(nrm), torch.from_numpy(np.ascontiguousarray(obs.feats, np.float32)) if use_feats else empty,
+        gm.features.detach().float().contiguous() if use_feats else empty, float(params.gate_chi2), cos_gate))
+    gate = (d2 < params.gate_chi2) & (ncos > cos_gate)
     score = -0.5 * d2 + params.w_normal * ncos
     if use_feats:
         score = score + params.w_feature * fcos
@@ -164,9 +165,8 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     # the weighted sums per Gaussian over the fused points' pairs, w = r conf (compiled, csrc/monoem_cpu.cpp: the
     # np.bincount scatters of every sum in one pass, to the bit)
     m = len(gm)
-    sums = load().em_accumulate(f64(obs.pts), f64(obs.colors), f64(obs.normals), f64(obs.conf),
-                                torch.from_numpy(np.ascontiguousarray(fuse)), torch.from_numpy(np.ascontiguousarray(nn, np.int64)),
-                                f64(r), f64(mu)).numpy()
+    sums = ext.em_accumulate(pts_t, f64(obs.colors), f64(obs.normals), f64(obs.conf),
+                             torch.from_numpy(np.ascontiguousarray(fuse)), nn_t, f64(r), mu_t).numpy()
     R = sums[:, 0]
     touched = R > 1e-9
     if not touched.any():

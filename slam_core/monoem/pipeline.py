@@ -7,12 +7,14 @@ import time
 from contextlib import contextmanager
 
 import numpy as np
+import torch
 
 from slam_core.gaussians import GaussianMap
 from slam_core.geometry.lie import umeyama_from_moments
 from slam_core.geometry.poses import constant_velocity, inverse_general, sim3, sim3_to_rigid, transform_points
 from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
+from slam_core.raster._ext import load
 from slam_core.registration import (PointSet, ProjectiveTarget, RegistrationError, colored_icp, icp_point_to_plane,
                                     projective_colored_icp)
 from slam_core.slam.buffer import KeyframeBuffer
@@ -25,10 +27,6 @@ def _robust_sim3(src, dst, iters=3, with_scale=True):
     worst 20% (flying pixels): ``iters`` fits, each on the pairs within the 80th percentile of the previous
     fit's residuals. The moments and the trimming run in the compiled extension (csrc/monoem_cpu.cpp: one
     pass each over the ~25k pairs where NumPy made a dozen), the 3 x 3 solve here."""
-    import torch
-
-    from slam_core.raster._ext import load
-
     ext = load()
     S = torch.from_numpy(np.ascontiguousarray(src, np.float64))
     D = torch.from_numpy(np.ascontiguousarray(dst, np.float64))
