@@ -286,7 +286,8 @@ def test_noise_terms_equal_their_direct_forms():
     """The simulated prior's fast forms give the direct ones' values: the separable plane waves of the smooth
     field (cos(a + b) = cos a cos b - sin a sin b) to rounding, the edge-only flying-pixel mix and the
     per-row / per-column backprojection exactly."""
-    from slam_core.priors.simulated import SimulatedPrior, _smooth_field
+    from slam_core.priors.simulated import _smooth_field
+    from slam_core.raster._ext import load
 
     h, w = 48, 64
     r1, r2 = np.random.default_rng(7), np.random.default_rng(7)
@@ -312,8 +313,12 @@ def test_noise_terms_equal_their_direct_forms():
     t = r2.uniform(0.2, 0.8, z.shape)
     other = np.where(gx, np.roll(z, 1, axis=1), np.roll(z, 1, axis=0))
     ref = np.where(edge, t * z + (1 - t) * other, z)
-    out = SimulatedPrior._flying(r1, z, 0.5)
-    assert edge.sum() > 20 and np.array_equal(out, ref) and r1.random() == r2.random()
+    ext = load()
+    zc, code, n = ext.prior_base(torch.from_numpy(z), torch.from_numpy(r1.random(z.shape)), 0.5)
+    e = torch.empty(0, dtype=torch.float64)
+    out = ext.prior_depth(zc, code, torch.from_numpy(r1.uniform(0.2, 0.8, z.shape)), torch.from_numpy(z), e, e, e, e,
+                          0.0, e, e, 0.0, 0.0, 0.1)[0].numpy()
+    assert n == edge.sum() > 20 and np.array_equal(out, ref) and r1.random() == r2.random()
     assert (out[edge] > np.minimum(z, other)[edge]).all() and (out[edge] < np.maximum(z, other)[edge]).all()
 
     cam = PinholeCamera(w, h, 50.0, 52.0, 31.2, 23.7)
@@ -322,3 +327,149 @@ def test_noise_terms_equal_their_direct_forms():
     ref = cam.unproject(np.stack([u, v], -1), d.astype(np.float64))
     assert np.array_equal(cam.backproject_depth(d), ref)
     assert np.array_equal(cam.backproject_depth(d, np.float32), ref.astype(np.float32))
+
+
+# ---------------------------------------------------------------- the compiled prior against NumPy's
+def _numpy_smooth_field(rng, h, w, n=4, periods=(0.3, 1.5)):
+    x, y = np.arange(w), np.arange(h)
+    f = np.zeros((h, w))
+    t1, t2 = np.empty((h, w)), np.empty((h, w))
+    for _ in range(n):
+        kx, ky = rng.uniform(*periods) / w, rng.uniform(*periods) / h
+        sx = rng.choice([-1, 1])
+        a = 2 * np.pi * (kx * x * sx) + rng.uniform(0, 2 * np.pi)
+        b = 2 * np.pi * (ky * y)
+        np.multiply(np.cos(b)[:, None], np.cos(a), out=t1)
+        np.multiply(np.sin(b)[:, None], np.sin(a), out=t2)
+        np.subtract(t1, t2, out=t1)
+        f += t1
+    f /= n
+    return f
+
+
+def _numpy_flying(r, z, frac):
+    h, w = z.shape
+    gx = np.zeros((h, w), bool)
+    gy = np.zeros((h, w), bool)
+    for g, a, b in ((gx[:, 1:], z[:, 1:], z[:, :-1]), (gy[1:], z[1:], z[:-1])):
+        jump, near = np.subtract(a, b), np.minimum(a, b)
+        np.abs(jump, out=jump)
+        np.divide(jump, near, out=jump)
+        np.greater(jump, 0.05, out=g)
+    edge = r.random(z.shape) < frac
+    edge &= gx | gy
+    if not edge.any():
+        return z
+    t = r.uniform(0.2, 0.8, z.shape)
+    i, j = np.nonzero(edge)
+    other = np.where(gx[i, j], z[i, j - 1], z[i - 1, j])
+    out = z.copy()
+    out[i, j] = t[i, j] * z[i, j] + (1 - t[i, j]) * other
+    return out
+
+
+def _numpy_frame(prior, f, first, b, s, T_anchor_world):
+    """SimulatedPrior._frame as NumPy computed it before its per-pixel arithmetic was compiled: the reference."""
+    from slam_core.priors.simulated import _small_pose
+
+    p = prior.p
+    r = prior._rng(b, 1, f.index)
+    z_true = f.depth.astype(np.float64)
+    valid = z_true > 0
+    zmax = float(np.max(z_true, where=valid, initial=0.0)) if valid.any() else 10.0
+    z = np.where(valid, z_true, 2.0 * zmax)
+    h, w = z.shape
+    if p.flying:
+        z = _numpy_flying(r, z, p.flying)
+    if p.warp:
+        warp = _numpy_smooth_field(r, h, w)
+        warp *= p.warp
+        warp += 1.0
+        z *= warp
+    if p.region_frac:
+        blobs = _numpy_smooth_field(r, h, w, 6, periods=(1.0, 4.0))
+        sign = np.sign(_numpy_smooth_field(r, h, w, 2, periods=(0.5, 2.0)))
+        z *= np.exp(np.where(blobs > np.quantile(blobs, 1.0 - p.region_frac), p.region_err * sign, 0.0))
+    if p.noise or p.noise_z2:
+        sd = p.noise * z + p.noise_z2 * z * z if p.noise_z2 else p.noise * z
+        g = r.normal(size=z.shape)
+        g *= sd
+        z += g
+    np.maximum(z, 1e-3, out=z)
+    conf = np.where(valid, z_true, z)
+    np.subtract(z, conf, out=conf)
+    np.abs(conf, out=conf)
+    np.divide(conf, p.conf_scale * z, out=conf)
+    np.negative(conf, out=conf)
+    np.exp(conf, out=conf)
+    g = r.normal(size=conf.shape)
+    g *= 0.1
+    g += 1
+    conf *= g
+    np.clip(conf, 0.0, 1.0, out=conf)
+    np.maximum(conf, 1e-3, out=conf)
+    conf[~valid] = 0.05
+    depth = (s * z).astype(np.float32)
+    pts = f.camera.backproject_depth(depth, np.float32)
+    T = T_anchor_world @ f.T_world_cam
+    if not first and (p.pose_rot_deg or p.pose_trans):
+        T = T @ _small_pose(r, p.pose_rot_deg, p.pose_trans)
+    T = T.copy()
+    T[:3, 3] *= s
+    return pts, depth, conf.astype(np.float32), T
+
+
+@pytest.mark.parametrize("profile", ["mapanything", "mast3r", "harsh", "mast3r-cal", "dust3r-cal", "clean"])
+def test_compiled_prior_is_numpy_to_the_bit(profile):
+    """Every output of the simulated prior (points, depth, confidence, pose) equals the NumPy code's bit for
+    bit, on frames with sky (invalid) pixels, NaN depth, depth edges (flying pixels), float32 and float64 depth
+    and an all-invalid frame, in a batch's first and later frames; and the random stream ends where NumPy's did."""
+    from slam_core.priors.simulated import SimulatedPrior
+
+    cam = PinholeCamera(64, 48, 55.0, 57.0, 31.7, 23.2)
+    rng = np.random.default_rng(11)
+    depths = []
+    d = rng.uniform(1.0, 4.0, (48, 64)).astype(np.float32)
+    d[:, 40:] += 2.5                 # an edge: flying-pixel candidates
+    d[:8] = 0.0                      # sky
+    d[30, 5] = np.nan                # a NaN pixel (invalid)
+    depths.append(d)
+    depths.append(rng.uniform(0.3, 9.0, (48, 64)))              # float64, all valid
+    depths.append(np.zeros((48, 64), np.float32))               # nothing valid
+    prior = SimulatedPrior(profile, seed=4)
+    for b in range(2):
+        s = 1.0 + 0.07 * b
+        T_aw = np.linalg.inv(np.eye(4))
+        for k, dep in enumerate(depths):
+            T = np.eye(4)
+            T[:3, 3] = [0.1 * k, -0.05, 0.02 * b]
+            f = Frame(k, 0.1 * k, np.zeros((48, 64, 3), np.uint8), cam, depth=dep, T_world_cam=T)
+            got = prior._frame(f, k == 0, b, s, T_aw)
+            pts, depth, conf, T_ref = _numpy_frame(prior, f, k == 0, b, s, T_aw)
+            assert got.pts_cam.dtype == np.float32 and got.depth.dtype == np.float32 and got.conf.dtype == np.float32
+            assert np.array_equal(got.pts_cam, pts) and np.array_equal(got.depth, depth)
+            assert np.array_equal(got.conf, conf) and np.array_equal(got.T_anchor_cam, T_ref)
+    # the prediction is a real one: noisy where the profile adds noise, the sky marked unconfident
+    out = prior._frame(Frame(0, 0.0, np.zeros((48, 64, 3), np.uint8), cam, depth=depths[0], T_world_cam=np.eye(4)),
+                       True, 0, 1.0, np.eye(4))
+    assert (out.conf[:8] == np.float32(0.05)).all() and (out.conf[9:] > 0.05).mean() > 0.5
+    assert np.median(out.depth[:8]) > 1.5 * np.nanmax(depths[0])  # the sky placed far
+    if profile != "clean":
+        assert not np.array_equal(out.depth[9:], depths[0][9:])
+
+
+def test_compiled_prior_kernels_refuse_bad_shapes():
+    """The kernels name the argument that does not fit (a one-line error, never a read past the buffer)."""
+    ext = __import__("slam_core.raster._ext", fromlist=["load"]).load()
+    z = torch.ones(4, 5, dtype=torch.float64)
+    with pytest.raises(RuntimeError, match="rnd must have the depth's shape"):
+        ext.prior_base(z, torch.ones(5, 4, dtype=torch.float64), 0.5)
+    with pytest.raises(RuntimeError, match="depth must be a contiguous CPU Double"):
+        ext.prior_base(z.float(), torch.empty(0, dtype=torch.float64), 0.5)
+    w = torch.ones(4, 5, dtype=torch.float64)
+    with pytest.raises(RuntimeError, match=r"ca, sa \[K, W\]"):
+        ext.prior_depth(z, torch.empty(0), torch.empty(0), z, w, w, w, w, 0.01, torch.empty(0), torch.empty(0), 0.0, 0.0,
+                        0.1)
+    with pytest.raises(RuntimeError, match="code and t must have z's shape"):
+        ext.prior_depth(z, torch.zeros(4, 4, dtype=torch.uint8), z, z, w, w, w, w, 0.0, torch.empty(0), torch.empty(0),
+                        0.0, 0.0, 0.1)

@@ -91,21 +91,31 @@ PROFILES = {
 }
 
 
+def _waves(rng, h, w, n, periods):
+    """The ``n`` random plane waves cos(a(x) + b(y)) of :func:`_smooth_field` (``periods`` across the image),
+    as their per-column cosines and sines [n, w] and per-row ones [n, h] (cos a, sin a, cos b, sin b)."""
+    x, y = np.arange(w), np.arange(h)
+    ca, sa, cb, sb = np.empty((n, w)), np.empty((n, w)), np.empty((n, h)), np.empty((n, h))
+    for k in range(n):
+        kx, ky = rng.uniform(*periods) / w, rng.uniform(*periods) / h
+        sx = (-1, 1)[rng.integers(0, 2)]  # rng.choice([-1, 1])'s draw, without its overhead
+        a = 2 * np.pi * (kx * x * sx) + rng.uniform(0, 2 * np.pi)
+        b = 2 * np.pi * (ky * y)
+        ca[k], sa[k], cb[k], sb[k] = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    return ca, sa, cb, sb
+
+
 def _smooth_field(rng, h, w, n=4, periods=(0.3, 1.5)):
     """Zero-mean field in about [-1, 1] from ``n`` random low-frequency cosines (``periods`` across).
 
     Each plane wave cos(a(x) + b(y)) is evaluated separably, cos a cos b - sin a sin b, from one cosine and
     sine per column and per row (the image's H x W cosines were most of the prior's time)."""
-    x, y = np.arange(w), np.arange(h)
+    ca, sa, cb, sb = _waves(rng, h, w, n, periods)
     f = np.zeros((h, w))
     t1, t2 = np.empty((h, w)), np.empty((h, w))
-    for _ in range(n):
-        kx, ky = rng.uniform(*periods) / w, rng.uniform(*periods) / h
-        sx = rng.choice([-1, 1])
-        a = 2 * np.pi * (kx * x * sx) + rng.uniform(0, 2 * np.pi)
-        b = 2 * np.pi * (ky * y)
-        np.multiply(np.cos(b)[:, None], np.cos(a), out=t1)
-        np.multiply(np.sin(b)[:, None], np.sin(a), out=t2)
+    for k in range(n):
+        np.multiply(cb[k][:, None], ca[k], out=t1)
+        np.multiply(sb[k][:, None], sa[k], out=t2)
         np.subtract(t1, t2, out=t1)
         f += t1
     f /= n
@@ -176,76 +186,46 @@ class SimulatedPrior(GeometryPrior):
         return PriorBatch(LazyFrames(len(frames), make), matches).check()
 
     def _frame(self, f, first: bool, b: int, s: float, T_anchor_world) -> PriorFrame:
-        """Frame ``f``'s prediction in batch ``b`` (scale ``s``); its randomness is its own (seed, batch, index)."""
-        p = self.p
+        """Frame ``f``'s prediction in batch ``b`` (scale ``s``); its randomness is its own (seed, batch, index).
+
+        The draws are made here, in the order the terms apply (flying pixels, warp, region error, noise,
+        confidence, pose); the per-pixel arithmetic runs in the compiled extension (csrc/prior_cpu.cpp), the
+        same operations in the same order as the NumPy code it replaced, so the prediction is that code's to
+        the bit (tests/test_priors.py keeps the NumPy code and compares)."""
+        import torch
+
+        from slam_core.raster._ext import load
+
+        p, ext = self.p, load()
         r = self._rng(b, 1, f.index)
-        z_true = f.depth.astype(np.float64)
-        valid = z_true > 0
-        zmax = float(np.max(z_true, where=valid, initial=0.0)) if valid.any() else 10.0
-        z = np.where(valid, z_true, 2.0 * zmax)
-        h, w = z.shape
-        if p.flying:
-            z = self._flying(r, z, p.flying)
-        # z is this function's own array from here on: the terms below update it in place
-        if p.warp:
-            warp = _smooth_field(r, h, w)
-            warp *= p.warp
-            warp += 1.0
-            z *= warp
-        if p.region_frac:
-            z *= np.exp(_region_error(r, h, w, p.region_frac, p.region_err))
-        if p.noise or p.noise_z2:
-            sd = p.noise * z + p.noise_z2 * z * z if p.noise_z2 else p.noise * z
-            g = r.normal(size=z.shape)
-            g *= sd
-            z += g
-        np.maximum(z, 1e-3, out=z)
-        # confidence falls with the error: exp(-|z - z*| / (conf_scale z)), times 1 + 10 % noise (in place)
-        conf = np.where(valid, z_true, z)
-        np.subtract(z, conf, out=conf)
-        np.abs(conf, out=conf)
-        np.divide(conf, p.conf_scale * z, out=conf)
-        np.negative(conf, out=conf)
-        np.exp(conf, out=conf)
-        g = r.normal(size=conf.shape)
-        g *= 0.1
-        g += 1
-        conf *= g
-        np.clip(conf, 0.0, 1.0, out=conf)
-        np.maximum(conf, 1e-3, out=conf)
-        conf[~valid] = 0.05
-        depth = (s * z).astype(np.float32)
-        pts = f.camera.backproject_depth(depth, np.float32)
+        d = np.ascontiguousarray(f.depth, np.float64)
+        depth = torch.from_numpy(d if d.flags.writeable else d.copy())  # (read only; torch wants writable memory)
+        h, w = depth.shape
+        empty = torch.empty(0, dtype=torch.float64)
+        rnd = torch.from_numpy(r.random((h, w))) if p.flying else empty
+        z, code, n_flying = ext.prior_base(depth, rnd, float(p.flying))
+        # drawn for every pixel: the stream the later terms draw from stays put
+        t = torch.from_numpy(r.uniform(0.2, 0.8, (h, w))) if n_flying else empty
+        waves = [torch.from_numpy(v) for v in _waves(r, h, w, 4, (0.3, 1.5))] if p.warp else [empty] * 4
+        region = torch.from_numpy(np.exp(_region_error(r, h, w, p.region_frac, p.region_err))) if p.region_frac else empty
+        # (standard_normal: normal()'s draws, 0 + 1 z, without the loc / scale pass)
+        g = torch.from_numpy(r.standard_normal((h, w))) if (p.noise or p.noise_z2) else empty
+        z, c = ext.prior_depth(z, code, t, depth, *waves, float(p.warp), region, g, float(p.noise), float(p.noise_z2),
+                               float(p.conf_scale))
+        c = c.numpy()
+        # confidence falls with the error: exp(-|z - z*| / (conf_scale z)), times 1 + 10 % noise; NumPy's exp
+        # (its SIMD version's last bits differ from libm's on some CPUs)
+        np.exp(c, out=c)
+        g = torch.from_numpy(r.standard_normal((h, w)))
+        cam = f.camera
+        out, pts, conf = (t.numpy() for t in ext.prior_outputs(z, torch.from_numpy(c), g, depth, float(s), float(cam.fx),
+                                                                float(cam.fy), float(cam.cx), float(cam.cy)))
         T = T_anchor_world @ f.T_world_cam
         if not first and (p.pose_rot_deg or p.pose_trans):
             T = T @ _small_pose(r, p.pose_rot_deg, p.pose_trans)
         T = T.copy()
         T[:3, 3] *= s
-        return PriorFrame(f.index, pts, depth, conf.astype(np.float32), T)
-
-    @staticmethod
-    def _flying(r, z, frac):
-        """Mix depths across discontinuities for a fraction of the edge pixels (with the pixel to the left
-        where the jump is horizontal, else the one above)."""
-        h, w = z.shape
-        gx = np.zeros((h, w), bool)
-        gy = np.zeros((h, w), bool)
-        for g, a, b in ((gx[:, 1:], z[:, 1:], z[:, :-1]), (gy[1:], z[1:], z[:-1])):
-            jump, near = np.subtract(a, b), np.minimum(a, b)  # |jump| / nearer depth > 5 %, in two buffers
-            np.abs(jump, out=jump)
-            np.divide(jump, near, out=jump)
-            np.greater(jump, 0.05, out=g)
-        edge = r.random(z.shape) < frac
-        edge &= gx | gy
-        if not edge.any():
-            return z
-        t = r.uniform(0.2, 0.8, z.shape)  # drawn for every pixel: the stream the later terms draw from stays put
-        i, j = np.nonzero(edge)
-        left = gx[i, j]
-        other = np.where(left, z[i, j - 1], z[i - 1, j])
-        out = z.copy()
-        out[i, j] = t[i, j] * z[i, j] + (1 - t[i, j]) * other
-        return out
+        return PriorFrame(f.index, pts, out, conf, T)
 
     def _matches(self, r, fa, fb) -> Matches:
         p = self.p

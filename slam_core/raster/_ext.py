@@ -5,6 +5,7 @@ The install step (``make``, or ``python -m slam_core.raster.build`` by hand) com
 ``csrc/raster_cpu.cpp``, ``csrc/project_cpu.cpp`` (the projection and its backward), ``csrc/icp_cpu.cpp``
 (the coloured ICP :mod:`slam_core.registration` runs) and ``csrc/monoem_cpu.cpp`` (MonoEM-GS' per-point
 kernels: the coarse Sim(3)'s moments and trim, the E-step's pair terms, the M-step's sums, feature sampling)
+and ``csrc/prior_cpu.cpp`` (the simulated prior's per-pixel arithmetic)
 with torch's ``BuildExtension`` through setuptools' own compiler driver: no ninja, no JIT. It writes the module and a ``build_info.json`` (torch and Python versions, the
 source's hash, the flags, the CPU architecture) into ``slam_core/raster/_build`` or
 ``$BLENDSLAM_EXT_DIR``.
