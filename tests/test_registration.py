@@ -85,6 +85,41 @@ def test_native_colored_icp_matches_open3d_and_ignores_the_thread_count():
         colored_icp(huge, tgt, voxels=(0.04,), iterations=(5,), backend="native")
 
 
+def test_native_colored_icp_correspondences_are_the_exhaustive_search():
+    """From its second step on the compiled ICP searches each point's neighbours only within its last
+    correspondence's distance, and makes target gradients only for the targets it matches: the last step's
+    correspondences must still be every source point's nearest target within max_dist (a KD-tree's count
+    and distances at the returned pose), and the pose the same on 1 and 2 threads."""
+    from scipy.spatial import cKDTree
+
+    from slam_core.raster._ext import load
+    from slam_core.registration import _native_voxels, _tensor
+
+    tgt = box_scene(12000).with_normals(radius=0.15)
+    T = known_T(seed=8, rot=0.04, trans=0.04)
+    src = box_scene(9000, seed=9).transformed(np.linalg.inv(T))
+    v = 0.04
+    s, t = _native_voxels(src, v, normals=False), _native_voxels(tgt, v, normals=True)
+    args = [_tensor(a) for a in (s.points, s.colors, t.points, t.normals, t.colors, np.eye(4))]
+    for iters in (1, 3, 30):
+        T_out, stats = load().colored_icp_level(*args, 1.5 * v, iters, 0.968, 1e-6, 1e-6)
+        fitness, rmse, count, done = stats.tolist()
+        X = s.points @ T_out.numpy()[:3, :3].T + T_out.numpy()[:3, 3]
+        d, _ = cKDTree(t.points).query(X, distance_upper_bound=1.5 * v)
+        hit = np.isfinite(d)
+        assert count == hit.sum() > 0.5 * len(X) and fitness == count / len(X)
+        assert rmse == pytest.approx(np.sqrt(np.mean(d[hit] ** 2)), rel=1e-12)
+        assert done == iters or iters == 30
+    np.testing.assert_allclose(T_out.numpy(), T, atol=2e-2)
+    prev = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        T_one, stats_one = load().colored_icp_level(*args, 1.5 * v, 30, 0.968, 1e-6, 1e-6)
+    finally:
+        torch.set_num_threads(prev)
+    assert T_one.numpy().tobytes() == T_out.numpy().tobytes() and stats_one.tolist() == stats.tolist()
+
+
 def test_native_voxel_downsampling_groups_and_averages_as_open3d():
     from slam_core.registration import _native_voxels
 

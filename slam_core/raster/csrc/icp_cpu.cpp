@@ -12,7 +12,11 @@
 //   stop when fitness and inlier RMSE both change by less than the criteria, or after max_iter.
 //
 // Nearest neighbours come from a uniform hash grid (cell = twice the search radius, so a query looks
-// in at most 2 x 2 x 2 cells) instead of a KD-tree: exact within the radius, no tree to build.
+// in at most 2 x 2 x 2 cells) instead of a KD-tree: exact within the radius, no tree to build. From the
+// second iteration on, a point's search radius is its last correspondence's distance (the correspondence
+// moves little between steps; every nearer point is inside it, so the result is the full search's), and
+// the target gradients are made only for the points that become correspondences: the same values as
+// making all of them first, at about two thirds of the searches.
 //
 // Determinism: the normal equations are summed per fixed block of 256 source points (in point order)
 // and the blocks in block order, so the result is bitwise independent of the thread count and of
@@ -153,47 +157,75 @@ bool solve_spd(const double* A, const double* b, double* x) {
   return true;
 }
 
-// The tangent-plane intensity gradient of every target point (zero where fewer than 3 neighbours).
-std::vector<double> color_gradients(const double* P, const double* N, const double* C, int64_t m, double radius,
-                                    int max_nn) {
-  std::vector<double> G(3 * m, 0.0);
-  const HashGrid grid(P, m, 2.0 * radius);
-#pragma omp parallel
-  {
-    std::vector<std::pair<double, int32_t>> nb;
-#pragma omp for schedule(static)
-    for (int64_t k = 0; k < m; ++k) {
-      nb.clear();
-      grid.for_each_within(P + 3 * k, radius, [&](int32_t j, double d2) {
-        if (j != k) nb.emplace_back(d2, j);
-      });
-      const size_t keep = std::min(nb.size(), (size_t)(max_nn - 1));  // the point itself is one of max_nn
-      if (keep < 3) continue;
-      std::partial_sort(nb.begin(), nb.begin() + keep, nb.end());
-      const double* vt = P + 3 * k;
-      const double* nt = N + 3 * k;
-      const double it = intensity(C + 3 * k);
-      double A[9] = {0}, b[3] = {0};
-      for (size_t i = 0; i < keep; ++i) {
-        const double* va = P + 3 * nb[i].second;
-        const double dn = (va[0] - vt[0]) * nt[0] + (va[1] - vt[1]) * nt[1] + (va[2] - vt[2]) * nt[2];
-        const double a[3] = {va[0] - dn * nt[0] - vt[0], va[1] - dn * nt[1] - vt[1], va[2] - dn * nt[2] - vt[2]};
-        const double di = intensity(C + 3 * nb[i].second) - it;
-        for (int r = 0; r < 3; ++r) {
-          b[r] += a[r] * di;
-          for (int c = 0; c < 3; ++c) A[3 * r + c] += a[r] * a[c];
-        }
+// The tangent-plane intensity gradient of a target point (zero where it has fewer than 3 neighbours), made
+// on first use: a level reads only the gradients of the points that become correspondences (about two thirds
+// of a submap), and a point's gradient is the same whenever it is made.
+class ColorGradients {
+ public:
+  ColorGradients(const double* P, const double* N, const double* C, int64_t m, double radius, int max_nn)
+      : P_(P), N_(N), C_(C), radius_(radius), max_nn_(max_nn), grid_(P, m, 2.0 * radius), G_(3 * m, 0.0), made_(m, 0) {}
+
+  // Makes the gradients of the listed points not made yet (ids may repeat; -1: none).
+  void make(const std::vector<int32_t>& ids) {
+    todo_.clear();
+    for (int32_t k : ids)
+      if (k >= 0 && !made_[k]) {
+        made_[k] = 1;
+        todo_.push_back(k);
       }
-      const double w2 = (double)keep * (double)keep;  // the orthogonality row, weighted by the neighbour count
-      for (int r = 0; r < 3; ++r)
-        for (int c = 0; c < 3; ++c) A[3 * r + c] += w2 * nt[r] * nt[c];
-      double x[3];
-      if (solve_spd<3>(A, b, x))
-        for (int r = 0; r < 3; ++r) G[3 * k + r] = x[r];
+    const int64_t t = (int64_t)todo_.size();
+#pragma omp parallel
+    {
+      std::vector<std::pair<double, int32_t>> nb;
+#pragma omp for schedule(static)
+      for (int64_t i = 0; i < t; ++i) one(todo_[i], nb);
     }
   }
-  return G;
-}
+
+  const double* operator[](int32_t k) const { return G_.data() + 3 * (int64_t)k; }
+
+ private:
+  void one(int32_t k, std::vector<std::pair<double, int32_t>>& nb) {
+    const double* P = P_;
+    const double* N = N_;
+    const double* C = C_;
+    nb.clear();
+    grid_.for_each_within(P + 3 * (int64_t)k, radius_, [&](int32_t j, double d2) {
+      if (j != k) nb.emplace_back(d2, j);
+    });
+    const size_t keep = std::min(nb.size(), (size_t)(max_nn_ - 1));  // the point itself is one of max_nn
+    if (keep < 3) return;
+    std::partial_sort(nb.begin(), nb.begin() + keep, nb.end());
+    const double* vt = P + 3 * (int64_t)k;
+    const double* nt = N + 3 * (int64_t)k;
+    const double it = intensity(C + 3 * (int64_t)k);
+    double A[9] = {0}, b[3] = {0};
+    for (size_t i = 0; i < keep; ++i) {
+      const double* va = P + 3 * (int64_t)nb[i].second;
+      const double dn = (va[0] - vt[0]) * nt[0] + (va[1] - vt[1]) * nt[1] + (va[2] - vt[2]) * nt[2];
+      const double a[3] = {va[0] - dn * nt[0] - vt[0], va[1] - dn * nt[1] - vt[1], va[2] - dn * nt[2] - vt[2]};
+      const double di = intensity(C + 3 * (int64_t)nb[i].second) - it;
+      for (int r = 0; r < 3; ++r) {
+        b[r] += a[r] * di;
+        for (int c = 0; c < 3; ++c) A[3 * r + c] += a[r] * a[c];
+      }
+    }
+    const double w2 = (double)keep * (double)keep;  // the orthogonality row, weighted by the neighbour count
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) A[3 * r + c] += w2 * nt[r] * nt[c];
+    double x[3];
+    if (solve_spd<3>(A, b, x))
+      for (int r = 0; r < 3; ++r) G_[3 * (int64_t)k + r] = x[r];
+  }
+
+  const double *P_, *N_, *C_;
+  double radius_;
+  int max_nn_;
+  HashGrid grid_;
+  std::vector<double> G_;
+  std::vector<uint8_t> made_;
+  std::vector<int32_t> todo_;
+};
 
 // Per block: the normal equations' upper triangle (21), J^T r (6), correspondences, squared distances.
 struct BlockSums {
@@ -238,7 +270,7 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
   const double* NT = tgt_nrm.data_ptr<double>();
   const double* CT = tgt_col.data_ptr<double>();
 
-  const std::vector<double> G = color_gradients(P, NT, CT, m, 2.0 * max_dist, 30);
+  ColorGradients G(P, NT, CT, m, 2.0 * max_dist, 30);
   const HashGrid grid(P, m, 2.0 * max_dist);
   const double sg = std::sqrt(lambda_geometric), sp = std::sqrt(1.0 - lambda_geometric);
 
@@ -255,24 +287,47 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
   const int64_t nblocks = (n + BLOCK - 1) / BLOCK;
   std::vector<BlockSums> blocks(nblocks);
   BlockSums total;
+  std::vector<int32_t> prev(n, -1);  // each source point's last correspondence
+  const double max_d2 = max_dist * max_dist;
   // correspondences of the placed source and, from them, the normal equations of the next step
+  std::vector<double> near_d2(n);
   auto associate = [&]() {
+    // the correspondences (each point's nearest target within max_dist, or -1)
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < n; ++i) {
+        const double* vs = X.data() + 3 * i;
+        int32_t best = -1;
+        double best_d2 = 0.0;
+        // the last correspondence, still within range, bounds the search: every point at least as near is
+        // inside the smaller radius, so the nearest one (ties: the lowest index) is the full search's
+        double r = max_dist;
+        if (prev[i] >= 0) {
+          const double* q = P + 3 * prev[i];
+          const double dx = q[0] - vs[0], dy = q[1] - vs[1], dz = q[2] - vs[2];
+          const double d2 = dx * dx + dy * dy + dz * dz;
+          if (d2 < max_d2) r = std::min(max_dist, std::sqrt(d2) * (1.0 + 1e-9) + 1e-12);
+        }
+        grid.for_each_within(vs, r, [&](int32_t j, double d2) {
+          if (best < 0 || d2 < best_d2 || (d2 == best_d2 && j < best)) { best = j; best_d2 = d2; }
+        });
+        prev[i] = best;
+        near_d2[i] = best_d2;
+    }
+    G.make(prev);  // the gradients the correspondences read
+    // their normal equations
 #pragma omp parallel for schedule(static)
     for (int64_t b = 0; b < nblocks; ++b) {
       BlockSums s{};
       for (int64_t i = b * BLOCK; i < std::min(n, (b + 1) * BLOCK); ++i) {
-        const double* vs = X.data() + 3 * i;
-        int32_t best = -1;
-        double best_d2 = 0.0;
-        grid.for_each_within(vs, max_dist, [&](int32_t j, double d2) {
-          if (best < 0 || d2 < best_d2 || (d2 == best_d2 && j < best)) { best = j; best_d2 = d2; }
-        });
+        const int32_t best = prev[i];
         if (best < 0) continue;
+        const double* vs = X.data() + 3 * i;
+        const double best_d2 = near_d2[i];
         s.count++;
         s.err2 += best_d2;
         const double* vt = P + 3 * best;
         const double* nt = NT + 3 * best;
-        const double* dit = G.data() + 3 * best;
+        const double* dit = G[best];
         const double d[3] = {vs[0] - vt[0], vs[1] - vt[1], vs[2] - vt[2]};
         const double dn = d[0] * nt[0] + d[1] * nt[1] + d[2] * nt[2];
         double J[6];
