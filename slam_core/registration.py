@@ -92,14 +92,34 @@ def _check(src: PointSet, tgt: PointSet, need_normals=True, need_colors=False):
 
 
 def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.ndarray | None = None,
-                       iterations: int = 30) -> RegistrationResult:
+                       iterations: int = 30, backend: str = "native") -> RegistrationResult:
+    """Point-to-plane ICP of ``src`` onto ``tgt`` (which carries normals), correspondences up to ``max_dist``.
+    ``backend``: "native" (the compiled coloured ICP's level with lambda_geometric = 1: Open3D's point-to-plane
+    objective, Gauss-Newton step and stopping rule, grid neighbours, deterministic on any number of threads; no
+    colours needed) or "open3d" (``registration_icp`` with ``TransformationEstimationPointToPlane``)."""
+    if backend not in ("native", "open3d"):
+        raise ValueError(f"unknown point-to-plane ICP backend {backend!r} (native, open3d)")
+    _check(src, tgt)
+    T0 = np.eye(4) if init is None else np.asarray(init, np.float64)
+    if backend == "native":
+        from slam_core.raster._ext import load
+
+        grey = lambda n: np.zeros((n, 3))  # noqa: E731  (no photometric term: the colours are not read)
+        try:
+            T_out, stats = load().colored_icp_level(_tensor(src.points), _tensor(grey(len(src))), _tensor(tgt.points),
+                                                    _tensor(tgt.normals), _tensor(grey(len(tgt))), _tensor(T0),
+                                                    float(max_dist), int(iterations), 1.0, 1e-6, 1e-6)
+        except RuntimeError as e:  # the extension's checks (points beyond the neighbour grid's range)
+            raise RegistrationError(str(e).splitlines()[0]) from None
+        fitness, rmse, count, _ = stats.tolist()
+        if count == 0:
+            raise RegistrationError(f"ICP failed: no overlap (no correspondences within {max_dist:.3f} m)")
+        return RegistrationResult(T_out.numpy().copy(), float(fitness), float(rmse))
     import open3d as o3d
 
-    _check(src, tgt)
     reg = o3d.pipelines.registration
     try:
-        r = reg.registration_icp(src.to_o3d(), tgt.to_o3d(), max_dist, np.eye(4) if init is None else init,
-                                 reg.TransformationEstimationPointToPlane(),
+        r = reg.registration_icp(src.to_o3d(), tgt.to_o3d(), max_dist, T0, reg.TransformationEstimationPointToPlane(),
                                  reg.ICPConvergenceCriteria(1e-6, 1e-6, iterations))
     except RuntimeError as e:
         raise RegistrationError(f"ICP failed: no overlap ({str(e).splitlines()[0][:80]})") from None

@@ -34,12 +34,33 @@ def box_scene(n=6000, seed=0):
 
 
 def test_point_to_plane_icp_recovers_transform():
+    """Both backends recover the transformation, and the native one (the coloured ICP's level with
+    lambda_geometric = 1, no colours needed) is Open3D's registration_icp to a micrometre, with the same fitness and
+    RMSE, bitwise the same on 1 and 2 threads; no overlap and an unknown backend are clear errors."""
     tgt = box_scene().with_normals(radius=0.15)
     T = known_T()
     src = box_scene(seed=1).transformed(np.linalg.inv(T))  # source frame: target = T @ source
-    r = icp_point_to_plane(src, tgt, max_dist=0.2)
-    assert r.fitness > 0.9
-    np.testing.assert_allclose(r.T_target_source, T, atol=5e-3)
+    src = PointSet(src.points)  # point-to-plane reads neither the source's normals nor any colour
+    tgt = PointSet(tgt.points, tgt.normals)
+    for dist in (0.2, 0.05):
+        nat = icp_point_to_plane(src, tgt, max_dist=dist)
+        o3d_r = icp_point_to_plane(src, tgt, max_dist=dist, backend="open3d")
+        assert nat.fitness > (0.9 if dist == 0.2 else 0.8)  # (5 cm: the box's corners and edges unmatched)
+        np.testing.assert_allclose(nat.T_target_source, T, atol=5e-3)
+        np.testing.assert_allclose(nat.T_target_source, o3d_r.T_target_source, atol=1e-6)
+        assert nat.fitness == pytest.approx(o3d_r.fitness, abs=2e-4)
+        assert nat.inlier_rmse == pytest.approx(o3d_r.inlier_rmse, rel=1e-4)
+    prev = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = icp_point_to_plane(src, tgt, max_dist=0.05)
+    finally:
+        torch.set_num_threads(prev)
+    assert one.T_target_source.tobytes() == nat.T_target_source.tobytes() and one.fitness == nat.fitness
+    with pytest.raises(RegistrationError, match="no overlap"):
+        icp_point_to_plane(PointSet(src.points + 10.0), tgt, max_dist=0.05)
+    with pytest.raises(ValueError, match="backend"):
+        icp_point_to_plane(src, tgt, max_dist=0.05, backend="kdtree")
 
 
 def test_colored_icp_recovers_transform():

@@ -167,7 +167,7 @@ class MonoEMGS:
         D = np.eye(4)
         try:
             for dist in (0.12, 0.04):
-                r = icp_point_to_plane(src, target, dist, init=D)
+                r = icp_point_to_plane(src, target, dist, init=D, backend="open3d" if self.cfg.fine_icp == "open3d" else "native")
                 D = r.T_target_source
         except RegistrationError as e:
             self.events.append({"frame": index, "event": "init-register-failed", "reason": str(e)})

@@ -26,6 +26,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <memory>
 #include <numeric>
 #include <utility>
 #include <vector>
@@ -270,7 +271,11 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
   const double* NT = tgt_nrm.data_ptr<double>();
   const double* CT = tgt_col.data_ptr<double>();
 
-  ColorGradients G(P, NT, CT, m, 2.0 * max_dist, 30);
+  // lambda_geometric = 1: point-to-plane ICP (Open3D's registration_icp with TransformationEstimationPointToPlane),
+  // no photometric rows and no gradients to make
+  const bool photometric = lambda_geometric < 1.0;
+  std::unique_ptr<ColorGradients> G;
+  if (photometric) G = std::make_unique<ColorGradients>(P, NT, CT, m, 2.0 * max_dist, 30);
   const HashGrid grid(P, m, 2.0 * max_dist);
   const double sg = std::sqrt(lambda_geometric), sp = std::sqrt(1.0 - lambda_geometric);
 
@@ -313,7 +318,7 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
         prev[i] = best;
         near_d2[i] = best_d2;
     }
-    G.make(prev);  // the gradients the correspondences read
+    if (photometric) G->make(prev);  // the gradients the correspondences read
     // their normal equations
 #pragma omp parallel for schedule(static)
     for (int64_t b = 0; b < nblocks; ++b) {
@@ -327,7 +332,6 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
         s.err2 += best_d2;
         const double* vt = P + 3 * best;
         const double* nt = NT + 3 * best;
-        const double* dit = G[best];
         const double d[3] = {vs[0] - vt[0], vs[1] - vt[1], vs[2] - vt[2]};
         const double dn = d[0] * nt[0] + d[1] * nt[1] + d[2] * nt[2];
         double J[6];
@@ -336,7 +340,9 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
         J[2] = sg * (vs[0] * nt[1] - vs[1] * nt[0]);
         J[3] = sg * nt[0]; J[4] = sg * nt[1]; J[5] = sg * nt[2];
         add_row(s, J, sg * dn);
+        if (!photometric) continue;
         // photometric: the target's intensity extrapolated to p projected onto the tangent plane
+        const double* dit = (*G)[best];
         const double proj[3] = {d[0] - dn * nt[0], d[1] - dn * nt[1], d[2] - dn * nt[2]};  // p' - q
         const double it0 = intensity(CT + 3 * best) + dit[0] * proj[0] + dit[1] * proj[1] + dit[2] * proj[2];
         const double gn = dit[0] * nt[0] + dit[1] * nt[1] + dit[2] * nt[2];
