@@ -459,7 +459,14 @@ def test_compiled_prior_is_numpy_to_the_bit(profile):
 
 
 def test_compiled_prior_kernels_refuse_bad_shapes():
-    """The kernels name the argument that does not fit (a one-line error, never a read past the buffer)."""
+    """A depth map that does not fit its camera is refused, and the kernels name the argument that does not fit (a
+    one-line error, never a read past the buffer)."""
+    from slam_core.priors.simulated import SimulatedPrior
+
+    cam = PinholeCamera(64, 48, 55.0, 57.0, 31.7, 23.2)
+    f = Frame(0, 0.0, np.zeros((48, 64, 3), np.uint8), cam, depth=np.ones((40, 64), np.float32), T_world_cam=np.eye(4))
+    with pytest.raises(PriorError, match="depth is 64x40, its camera 64x48"):
+        SimulatedPrior("mapanything")._frame(f, True, 0, 1.0, np.eye(4))
     ext = __import__("slam_core.raster._ext", fromlist=["load"]).load()
     z = torch.ones(4, 5, dtype=torch.float64)
     with pytest.raises(RuntimeError, match="rnd must have the depth's shape"):

@@ -201,6 +201,9 @@ class SimulatedPrior(GeometryPrior):
         d = np.ascontiguousarray(f.depth, np.float64)
         depth = torch.from_numpy(d if d.flags.writeable else d.copy())  # (read only; torch wants writable memory)
         h, w = depth.shape
+        cam = f.camera
+        if (h, w) != (cam.height, cam.width):
+            raise PriorError(f"frame {f.index}: depth is {w}x{h}, its camera {cam.width}x{cam.height}")
         empty = torch.empty(0, dtype=torch.float64)
         rnd = torch.from_numpy(r.random((h, w))) if p.flying else empty
         z, code, n_flying = ext.prior_base(depth, rnd, float(p.flying))
@@ -217,7 +220,6 @@ class SimulatedPrior(GeometryPrior):
         # (its SIMD version's last bits differ from libm's on some CPUs)
         np.exp(c, out=c)
         g = torch.from_numpy(r.standard_normal((h, w)))
-        cam = f.camera
         out, pts, conf = (t.numpy() for t in ext.prior_outputs(z, torch.from_numpy(c), g, depth, float(s), float(cam.fx),
                                                                 float(cam.fy), float(cam.cx), float(cam.cy)))
         T = T_anchor_world @ f.T_world_cam
