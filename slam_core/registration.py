@@ -102,19 +102,9 @@ def icp_point_to_plane(src: PointSet, tgt: PointSet, max_dist: float, init: np.n
     _check(src, tgt)
     T0 = np.eye(4) if init is None else np.asarray(init, np.float64)
     if backend == "native":
-        from slam_core.raster._ext import load
-
         grey = lambda n: np.zeros((n, 3))  # noqa: E731  (no photometric term: the colours are not read)
-        try:
-            T_out, stats = load().colored_icp_level(_tensor(src.points), _tensor(grey(len(src))), _tensor(tgt.points),
-                                                    _tensor(tgt.normals), _tensor(grey(len(tgt))), _tensor(T0),
-                                                    float(max_dist), int(iterations), 1.0, 1e-6, 1e-6)
-        except RuntimeError as e:  # the extension's checks (points beyond the neighbour grid's range)
-            raise RegistrationError(str(e).splitlines()[0]) from None
-        fitness, rmse, count, _ = stats.tolist()
-        if count == 0:
-            raise RegistrationError(f"ICP failed: no overlap (no correspondences within {max_dist:.3f} m)")
-        return RegistrationResult(T_out.numpy().copy(), float(fitness), float(rmse))
+        return _native_icp(PointSet(src.points, None, grey(len(src))), PointSet(tgt.points, tgt.normals, grey(len(tgt))),
+                           T0, max_dist, iterations, 1.0, "ICP failed")
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -173,21 +163,27 @@ def _open3d_level(src: PointSet, tgt: PointSet, v: float, T: np.ndarray, iterati
 def _native_level(src: PointSet, tgt: PointSet, v: float, T: np.ndarray, iterations: int, lambda_geometric: float):
     """One level on the compiled extension (its downsampling, then its ICP); None when a downsampled cloud is
     too small."""
-    from slam_core.raster._ext import load
-
     s, t = _native_voxels(src, v, normals=False), _native_voxels(tgt, v, normals=True)
     if len(s) < 10 or len(t) < 10:
         return None
+    return _native_icp(s, t, T, 1.5 * v, iterations, lambda_geometric, f"coloured ICP failed at voxel {v} m")
+
+
+def _native_icp(s: PointSet, t: PointSet, T: np.ndarray, max_dist: float, iterations: int, lambda_geometric: float,
+                what: str) -> RegistrationResult:
+    """One ICP level on the compiled extension (``lambda_geometric`` 1: point-to-plane); no correspondence is
+    a RegistrationError naming ``what``."""
+    from slam_core.raster._ext import load
+
     try:
         T_out, stats = load().colored_icp_level(_tensor(s.points), _tensor(s.colors), _tensor(t.points),
-                                                _tensor(t.normals), _tensor(t.colors), _tensor(T), 1.5 * v,
+                                                _tensor(t.normals), _tensor(t.colors), _tensor(T), float(max_dist),
                                                 int(iterations), float(lambda_geometric), 1e-6, 1e-6)
     except RuntimeError as e:  # the extension's checks (points beyond the neighbour grid's range)
         raise RegistrationError(str(e).splitlines()[0]) from None
     fitness, rmse, count, _ = stats.tolist()
     if count == 0:
-        raise RegistrationError(f"coloured ICP failed at voxel {v} m: no overlap (no correspondences within "
-                                f"{1.5 * v:.3f} m)")
+        raise RegistrationError(f"{what}: no overlap (no correspondences within {max_dist:.3f} m)")
     return RegistrationResult(T_out.numpy().copy(), float(fitness), float(rmse))
 
 

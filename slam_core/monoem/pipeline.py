@@ -82,6 +82,8 @@ class MonoEMGS:
         self.cfg, self.camera, self.prior, self.features, self.mode = cfg, camera, prior, features, mode
         # a metric prior's depth is the scale (a sensor): a per-frame scale estimate would only add drift
         self.hold_scale = cfg.scale == "hold" or (cfg.scale == "auto" and getattr(prior, "metric_exact", False))
+        # the whole-cloud ICPs (initial registration, relocalisation): Open3D's only when tracking uses Open3D's
+        self._icp_backend = "open3d" if cfg.fine_icp == "open3d" else "native"
         self.em_params, self.raster_params = cfg.params(EMParams), cfg.params(RasterRefineParams)
         self._cloud: list = []
         self.map: GaussianMap | None = None
@@ -167,7 +169,7 @@ class MonoEMGS:
         D = np.eye(4)
         try:
             for dist in (0.12, 0.04):
-                r = icp_point_to_plane(src, target, dist, init=D, backend="open3d" if self.cfg.fine_icp == "open3d" else "native")
+                r = icp_point_to_plane(src, target, dist, init=D, backend=self._icp_backend)
                 D = r.T_target_source
         except RegistrationError as e:
             self.events.append({"frame": index, "event": "init-register-failed", "reason": str(e)})
@@ -230,7 +232,7 @@ class MonoEMGS:
             big = _map_samples(self.map, self.map.means.min(0).values.numpy() - 1, self.map.means.max(0).values.numpy() + 1)
             try:
                 r = _colored_icp(PointSet(world.pts, world.normals, world.colors), big, voxels=(0.08, 0.04),
-                                 backend="open3d" if cfg.fine_icp == "open3d" else "native")
+                                 backend=self._icp_backend)
                 D, fitness = r.T_target_source, r.fitness
                 status = FrameStatus.RELOCALIZED
             except RegistrationError:

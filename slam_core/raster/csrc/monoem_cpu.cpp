@@ -12,12 +12,13 @@
 #include <cstdint>
 #include <vector>
 
-namespace {
-
+// The argument check of the per-point kernels (here and in prior_cpu.cpp, which declares it).
 void check_cpu(const torch::Tensor& t, const char* name, at::ScalarType type, int64_t dim) {
   TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == type && t.is_contiguous() && t.dim() == dim, name,
               " must be a contiguous CPU ", c10::toString(type), " tensor with ", dim, " dimensions");
 }
+
+namespace {
 
 // sum of a[i]^2 in float32, grouped as NumPy's pairwise summation groups a contiguous reduction
 // (np.linalg.norm's): eight running sums up to blocks of 128, halves (multiples of 8) above, so the

@@ -11,12 +11,9 @@
 #include <cmath>
 #include <cstdint>
 
-namespace {
+void check_cpu(const torch::Tensor& t, const char* name, at::ScalarType type, int64_t dim);  // monoem_cpu.cpp
 
-void check_cpu(const torch::Tensor& t, const char* name, at::ScalarType type, int64_t dim) {
-  TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == type && t.is_contiguous() && t.dim() == dim, name,
-              " must be a contiguous CPU ", c10::toString(type), " tensor with ", dim, " dimensions");
-}
+namespace {
 
 // np.maximum's and np.minimum's rules: a NaN operand gives NaN
 inline double nan_max(double a, double b) { return (std::isnan(a) || a >= b) ? a : b; }
