@@ -709,7 +709,10 @@ def test_run_writes_live_snapshots_and_removes_them_at_the_end(tiny_room, tmp_pa
         if seen is None and st.is_file():
             try:
                 seen = json.loads(st.read_text())
-                shutil.copytree(out / "live", tmp_path / "snap")
+                # the run's files are renamed into place: a temporary one may vanish mid-copy (the faster the run,
+                # the more often one is there), so they are left out, and a copy cut short is redone over itself
+                shutil.copytree(out / "live", tmp_path / "snap", ignore=shutil.ignore_patterns(".*.tmp*"),
+                                dirs_exist_ok=True)
             except (OSError, ValueError, shutil.Error):
                 seen = None
         time.sleep(0.02)
