@@ -156,25 +156,27 @@ class GaussianMap:
 
         return covariance_3d(self.rotations, self.scales)
 
-    def surface_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Points standing for the surface each Gaussian spans: its mean and 8 points at one sigma
-        along its two largest axes. Returns (points [9N, 3], normals [9N, 3], colours [9N, 3])."""
+    def surface_samples(self, idx=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points standing for the surface each Gaussian (those at ``idx``, indices, when given) spans: its
+        mean and 8 points at one sigma along its two largest axes. Returns (points [9N, 3], normals [9N, 3],
+        colours [9N, 3]). Only the fields read are gathered (a submap never copies the features)."""
         from slam_core.geometry.rotations import matrix_from_quat_wxyz as quat_to_rotmat
 
-        if len(self) == 0:
+        take = lambda t: t.detach() if idx is None else t.detach()[idx]  # noqa: E731
+        if (len(self) if idx is None else len(idx)) == 0:
             z = np.zeros((0, 3))
             return z, z, z
-        R = quat_to_rotmat(self.rotations.detach()).double().cpu().numpy()
-        s = self.scales.detach().double().cpu().numpy()
+        R = quat_to_rotmat(take(self.rotations)).double().cpu().numpy()
+        s = take(self.scales).double().cpu().numpy()
         order = np.argsort(-s, axis=1)
         a1 = np.take_along_axis(R, order[:, None, :1], 2)[..., 0] * np.take_along_axis(s, order[:, :1], 1)
         a2 = np.take_along_axis(R, order[:, None, 1:2], 2)[..., 0] * np.take_along_axis(s, order[:, 1:2], 1)
-        mu = self.means.detach().double().cpu().numpy()
+        mu = take(self.means).double().cpu().numpy()
         offs = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (0.7, 0.7), (-0.7, 0.7), (0.7, -0.7), (-0.7, -0.7)]
         P = np.concatenate([mu + a * a1 + b * a2 for a, b in offs])
         k = len(offs)
-        return (P, np.tile(self.normals.detach().double().cpu().numpy(), (k, 1)),
-                np.tile(self.colors.detach().double().cpu().numpy(), (k, 1)))
+        return (P, np.tile(take(self.normals).double().cpu().numpy(), (k, 1)),
+                np.tile(take(self.colors).double().cpu().numpy(), (k, 1)))
 
     def to(self, device=None, dtype=None) -> "GaussianMap":
         out = {}

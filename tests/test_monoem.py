@@ -183,9 +183,7 @@ def _clusters_one_by_one(obs, labels, k, min_scale):
     return out
 
 
-@pytest.mark.parametrize("chunk", [8192, 500])
-def test_clusters_become_gaussians_as_one_by_one(chunk, monkeypatch):
-    monkeypatch.setattr(gmm, "CLUSTER_CHUNK", chunk)  # one block of clusters, and many
+def test_clusters_become_gaussians_as_one_by_one():
     rng = np.random.default_rng(5)
     n, k = 6000, 400
     labels = rng.integers(0, k, n)
@@ -194,6 +192,7 @@ def test_clusters_become_gaussians_as_one_by_one(chunk, monkeypatch):
     P = rng.normal(size=(k, 3))[labels] + 0.02 * rng.normal(size=(n, 3))
     N = rng.normal(size=(n, 3)) * 0.1 + [0, 0, 1]
     feats = rng.normal(size=(n, 16)).astype(np.float32)
+    feats[labels == 5] = feats[np.flatnonzero(labels == 5)[0]]  # one feature for all members: every score ties
     obs = Observation(P, N / np.linalg.norm(N, axis=1, keepdims=True), rng.uniform(0, 1, (n, 3)), np.ones(n),
                       np.zeros((n, 2)), feats, P[:, 2].copy())
     gm = gmm.gaussians_from_clusters(obs, labels, np.zeros((k, 3)), 0.005, kf=4)
@@ -208,6 +207,32 @@ def test_clusters_become_gaussians_as_one_by_one(chunk, monkeypatch):
     np.testing.assert_allclose(gm.normals.numpy(), gmm._normals_from_cov(S, nrm), atol=1e-5)
     assert np.all(gm.kf_birth.numpy() == 4)
     assert gmm.gaussians_from_clusters(obs, np.arange(n) % (n // 2), np.zeros((n // 2, 3)), 0.005, 0) is None
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_nearest_is_the_exhaustive_search(threads):
+    """The grid k-NN against brute force: the same neighbours in ascending distance, exact ties (duplicate points)
+    by ascending index, on a volume, a plane, a line, one repeated point and queries far outside the points."""
+    rng = np.random.default_rng(11)
+    sets = {"volume": rng.uniform(-1, 2, (700, 3)), "plane": np.c_[rng.uniform(0, 4, (900, 2)), np.full(900, 1.5)],
+            "line": np.c_[np.linspace(0, 1, 50), np.zeros(50), np.zeros(50)], "one": np.ones((9, 3))}
+    sets["duplicates"] = np.repeat(rng.uniform(0, 1, (60, 3)), 3, axis=0)[rng.permutation(180)]
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for name, P in sets.items():
+            Q = np.concatenate([P[:40] + rng.normal(0, 0.01, (min(40, len(P)), 3)), rng.uniform(-20, 20, (60, 3)), P[:5]])
+            for k in sorted({1, 8, len(P)}):
+                got = gmm.nearest(P, Q, k)
+                d2 = ((Q[:, None, :] - P[None]) ** 2).sum(2)
+                ref = np.lexsort((np.broadcast_to(np.arange(len(P)), d2.shape), d2), axis=1)[:, :k]
+                np.testing.assert_array_equal(got, ref, err_msg=f"{name}, k={k}")
+    finally:
+        torch.set_num_threads(old)
+    with pytest.raises(RuntimeError, match="k = 4 must be in"):
+        gmm.nearest(np.zeros((3, 3)), np.zeros((1, 3)), 4)
+    with pytest.raises(RuntimeError, match="non-finite query"):
+        gmm.nearest(np.zeros((3, 3)), np.full((1, 3), np.nan), 1)
 
 
 def test_kmeans_initialisation_counts():
@@ -399,13 +424,14 @@ def test_strided_pointmap_normals_equal_the_full_maps_at_those_pixels():
     from slam_core.slam.points import pointmap_normals
 
     rng = np.random.default_rng(0)
-    for H, W in ((48, 64), (7, 9), (8, 8)):
+    for H, W in ((48, 64), (7, 9), (8, 8), (1, 5), (2, 3), (5, 1)):
         p = rng.normal(size=(H, W, 3))
         p[..., 2] += 5
         full = pointmap_normals(p)
-        assert np.allclose(np.linalg.norm(full[1:-1, 1:-1], axis=-1), 1)
+        inner = full[1:-1, 1:-1]
+        assert np.allclose(np.linalg.norm(inner, axis=-1), 1) and np.all(full[[0, -1]] == 0) and np.all(full[:, [0, -1]] == 0)
         assert np.all(np.sum(full * p, -1) <= 0)  # facing the camera
-        for s in (1, 2, 3, 4):
+        for s in (1, 2, 3, 4, 5):
             assert np.array_equal(pointmap_normals(p, s), full[s // 2::s, s // 2::s]), (H, W, s)
 
 

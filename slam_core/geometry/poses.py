@@ -85,8 +85,13 @@ def rigidify(T: np.ndarray) -> np.ndarray:
 
 
 def transform_points(T_dst_src: np.ndarray, p_src: np.ndarray) -> np.ndarray:
-    """Points [..., 3] in frame ``src`` -> frame ``dst`` (``p @ A^T + t``, A = R or s R)."""
-    return p_src @ T_dst_src[:3, :3].T + T_dst_src[:3, 3]
+    """Points [..., 3] in frame ``src`` -> frame ``dst`` (``p @ A^T + t``, A = R or s R; the points cast to the
+    result's type first and ``t`` added in place: the same values with two fewer temporaries)."""
+    T = np.asarray(T_dst_src)
+    p = np.asarray(p_src)
+    out = p.astype(np.result_type(p.dtype, T.dtype), copy=False) @ T[:3, :3].T
+    out += T[:3, 3]
+    return out
 
 
 def constant_velocity(T_world_prev: np.ndarray, T_world_last: np.ndarray) -> np.ndarray:

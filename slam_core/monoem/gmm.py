@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from slam_core.gaussians import GaussianMap
 from slam_core.monoem.config import EMParams, RasterRefineParams
@@ -14,12 +13,24 @@ from slam_core.geometry.rotations import quat_wxyz_from_matrix
 from slam_core.slam.points import Observation
 
 CHI2_3_99 = 11.34
-CLUSTER_CHUNK = 8192  # points per block of gaussians_from_clusters' feature rule
+
+
+def _t(a, dtype=None) -> torch.Tensor:
+    """A contiguous CPU tensor sharing ``a``'s memory where it already has the type (the extension's inputs)."""
+    return torch.from_numpy(np.ascontiguousarray(a, dtype))
+
+
+def nearest(points: np.ndarray, queries: np.ndarray, k: int) -> np.ndarray:
+    """Each query's ``k`` nearest points [N, k] (int64; ascending distance, exact ties by ascending index): the
+    compiled extension's grid search (csrc/knn_cpu.cpp), exact, float64, independent of the thread count. SciPy's
+    cKDTree gives the same except on exact ties, where it follows its tree (on real sensor depth: docs/monoem.md)."""
+    return load().knn_query(_t(np.reshape(points, (-1, 3)), np.float64), _t(np.reshape(queries, (-1, 3)), np.float64),
+                            int(k)).numpy()
 
 
 def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Lloyd's k-means: each point to its exactly nearest centre (a KD-tree of the centres, float64; the
-    queries are independent, so any thread count gives the same labels), centres the mean of their points
+    """Lloyd's k-means: each point to its exactly nearest centre (:func:`nearest`, float64; the queries are
+    independent, so any thread count gives the same labels), centres the mean of their points
     (an empty cluster keeps its centre); stops early once no label changes (later rounds would repeat it).
     Initial centres: ``k`` points drawn by ``seed``. Returns (centres [k, 3], labels [N])."""
     X = np.ascontiguousarray(points, np.float64)
@@ -27,7 +38,7 @@ def kmeans(points: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> tuple[
     C = X[torch.randperm(len(X), generator=torch.Generator().manual_seed(seed))[:k].numpy()].copy()
     labels = None
     for _ in range(max(1, iters)):  # at least one assignment
-        new = cKDTree(C).query(X, workers=-1)[1]
+        new = nearest(C, X, 1)[:, 0]
         if labels is not None and np.array_equal(new, labels):
             break
         labels = new
@@ -80,23 +91,11 @@ def gaussians_from_clusters(obs: Observation, labels: np.ndarray, centres: np.nd
     nsum = seg(obs.normals[o])
     normals = nsum / np.maximum(np.linalg.norm(nsum, axis=1, keepdims=True), 1e-12)
     feats = None
-    if obs.feats is not None:  # the feature rule: Mahalanobis kernel weights of the members
+    if obs.feats is not None:  # the feature rule: Mahalanobis kernel weights of the members, the choice compiled
         wk = np.exp(-0.5 * np.einsum("ni,nij,nj->n", D, np.linalg.inv(covs)[g], D))
-        ends = starts + n_j
-        feats = np.empty((len(n_j), obs.feats.shape[1]), obs.feats.dtype)
-        c0 = 0
-        while c0 < len(n_j):  # whole clusters, ~CLUSTER_CHUNK points at a time: [points, D] float64 temporaries stay small
-            c1 = max(c0 + 1, int(np.searchsorted(ends, starts[c0] + CLUSTER_CHUNK, side="right")))
-            a, b = starts[c0], ends[c1 - 1]
-            F = obs.feats[o[a:b]]
-            gl = g[a:b] - c0
-            avg = np.add.reduceat(wk[a:b, None] * F, starts[c0:c1] - a, axis=0)
-            avg /= np.maximum(np.linalg.norm(avg, axis=1, keepdims=True), 1e-12)
-            score = np.einsum("nd,nd->n", F, avg[gl])
-            best = np.maximum.reduceat(score, starts[c0:c1] - a)
-            first = np.flatnonzero(score == best[gl])
-            feats[c0:c1] = F[first[np.unique(gl[first], return_index=True)[1]]]
-            c0 = c1
+        pos = load().feature_choice(_t(obs.feats, np.float32), _t(o, np.int64), _t(wk, np.float64), _t(starts, np.int64),
+                                    _t(n_j, np.int64)).numpy()
+        feats = obs.feats[o[pos]]
     scales, quats = _cov_to_scale_rot(covs, min_scale)
     normals = _normals_from_cov(covs, normals)
     gm = GaussianMap.create(
@@ -122,8 +121,7 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
 
     mu = gm.means.double().numpy()
     k = min(params.em_knn, len(gm))
-    _, nn = cKDTree(mu).query(obs.pts, k=k, workers=-1)  # queries are independent: any thread count, same result
-    nn = nn.reshape(n, k)
+    nn = nearest(mu, obs.pts, k)  # queries are independent: any thread count, same result
     # only the candidates' rows are read (and only the touched ones written back): no whole-map copies
     seen = np.zeros(len(gm), bool)
     seen[nn.ravel()] = True
@@ -138,15 +136,15 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     # Sigma_j's eigenbasis d^2 = sum_c (R_j^T d)_c^2 / (s_jc^2 + sigma_i^2); the normals' cosine; and the
     # features' cosine where both gates pass (the only pairs whose score reads it)
     use_feats = obs.feats is not None and gm.features is not None
-    f64 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float64))  # noqa: E731
+    f64 = lambda a: _t(a, np.float64)  # noqa: E731
     empty = torch.empty(0, dtype=torch.float32)
     cos_gate = float(np.cos(np.radians(params.gate_normal_deg)))
     ext = load()
     pts_t, mu_t = f64(obs.pts), f64(mu)
-    nn_t = torch.from_numpy(np.ascontiguousarray(nn, np.int64))
+    nn_t = _t(nn, np.int64)
     d2, ncos, fcos = (t.numpy() for t in ext.em_pairs(
-        pts_t, f64(obs.normals), f64(sig2), nn_t, torch.from_numpy(np.ascontiguousarray(at, np.int64)), mu_t,
-        f64(Rg), f64(lam), f64(nrm), torch.from_numpy(np.ascontiguousarray(obs.feats, np.float32)) if use_feats else empty,
+        pts_t, f64(obs.normals), f64(sig2), nn_t, _t(at, np.int64), mu_t,
+        f64(Rg), f64(lam), f64(nrm), _t(obs.feats, np.float32) if use_feats else empty,
         gm.features.detach().float().contiguous() if use_feats else empty, float(params.gate_chi2), cos_gate))
     gate = (d2 < params.gate_chi2) & (ncos > cos_gate)
     score = -0.5 * d2 + params.w_normal * ncos
@@ -166,7 +164,7 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     # np.bincount scatters of every sum in one pass, to the bit)
     m = len(gm)
     sums = ext.em_accumulate(pts_t, f64(obs.colors), f64(obs.normals), f64(obs.conf),
-                             torch.from_numpy(np.ascontiguousarray(fuse)), nn_t, f64(r), mu_t).numpy()
+                             _t(fuse), nn_t, f64(r), mu_t).numpy()
     R = sums[:, 0]
     touched = R > 1e-9
     if not touched.any():
@@ -255,15 +253,18 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
                 P = cand.pts[cov_idx[rows]]
                 conf = cand.conf[cov_idx[rows]]
                 g_ids = np.where(passed[rows], ids[rows], -1)
-                acc_w = np.zeros(len(gm))
-                acc_x = np.zeros((len(gm), 3))
-                acc_c = np.zeros((len(gm), 3))
-                for c in range(g_ids.shape[1]):
-                    sel = g_ids[:, c] >= 0
-                    gi = g_ids[sel, c]
-                    np.add.at(acc_w, gi, conf[sel])
-                    np.add.at(acc_x, gi, conf[sel, None] * P[sel])
-                    np.add.at(acc_c, gi, conf[sel, None] * cand.colors[cov_idx[rows]][sel])
+                # per Gaussian, the sums over (contributor column, point) in that order: np.add.at's order column
+                # by column, as one bincount each (the same sequential float64 sums)
+                C = cand.colors[cov_idx[rows]]
+                sel = [g_ids[:, c] >= 0 for c in range(g_ids.shape[1])]
+                gi = np.concatenate([g_ids[m, c] for c, m in enumerate(sel)])
+                w = np.concatenate([conf[m] for m in sel]).astype(np.float64)
+                wx = np.concatenate([conf[m, None] * P[m] for m in sel])
+                wc = np.concatenate([conf[m, None] * C[m] for m in sel])
+                acc = lambda v: np.bincount(gi, v, minlength=len(gm))  # noqa: E731
+                acc_w = acc(w)
+                acc_x = np.stack([acc(wx[:, a]) for a in range(3)], 1)
+                acc_c = np.stack([acc(wc[:, a]) for a in range(3)], 1)
                 t = acc_w > 0
                 ti = np.nonzero(t)[0]
                 mu, col, Wn = gm.rows(ti, "means", "colors", "weight")  # only the rows merged into

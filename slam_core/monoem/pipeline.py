@@ -68,8 +68,7 @@ def _colored_icp(*args, backend: str = "native", **kw):
 
 def _map_samples(gm: GaussianMap, lo, hi) -> PointSet:
     """The local submap (Gaussians with means in [lo, hi]) as dense surface points."""
-    sub, _ = gm.submap_bbox(lo, hi)
-    return PointSet(*sub.surface_samples())
+    return PointSet(*gm.surface_samples(gm.bbox_indices(lo, hi)))
 
 
 class MonoEMGS:
@@ -89,6 +88,7 @@ class MonoEMGS:
         self.map: GaussianMap | None = None
         self.anchor = None
         self.anchor_world = None  # the anchor's initial prediction in the world [H*W, 3] (the scale reference)
+        self._anchor_finite = None  # its finite rows [H*W] (fixed: made once)
         self.buffer: KeyframeBuffer = KeyframeBuffer(cfg.buffer_size)  # the prior's past inputs, oldest first
         self.world_pts: dict[int, np.ndarray] = {}   # per buffered frame: its prediction in the world, [H, W, 3]
         self.poses: dict[int, np.ndarray] = {}
@@ -124,11 +124,11 @@ class MonoEMGS:
     def initialize(self, frames) -> list[FrameResult]:
         t0 = time.perf_counter()
         self.anchor = frames[0]
-        batch = self.prior.predict(frames)
+        preds = list(self.prior.predict(frames).frames)  # a lazy batch makes them here: the prior's time
         t0 = self._tick("prior", t0)
         obs_all = []
         out = []
-        for f, p in zip(frames, batch.frames):
+        for f, p in zip(frames, preds):
             T = p.T_anchor_cam if p.T_anchor_cam is not None else np.eye(4)
             T = T.copy()
             obs_f = self._obs(p, f)
@@ -140,6 +140,7 @@ class MonoEMGS:
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             if f is frames[0]:  # the anchor's prediction in the world where confident (the scale reference)
                 self.anchor_world = np.where(p.conf.reshape(-1, 1) >= self.cfg.min_conf, self.world_pts[f.index], np.nan)
+                self._anchor_finite = np.isfinite(self.anchor_world).all(1)
             obs_all.append(obs_f.transformed(T))
             self.buffer.push(f.index, f)
             out.append(FrameResult(f.index, T, FrameStatus.INIT, True, float("nan") if fit is None else fit))
@@ -203,8 +204,8 @@ class MonoEMGS:
         ok = (pb.conf.ravel() >= cfg.min_conf) & np.isfinite(Wb).all(1) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
-        step = self._pair_stride(int(ok.sum()))
-        src_k, dst_k = src[ok][::step], Wb[ok][::step]
+        sel = self._pairs(ok)
+        src_k, dst_k = src[sel], Wb[sel]
         s_anchor = self._anchor_scale(pa) if pa is not None else None
         s_overlap = None  # the overlap frame's own scale: not needed when the anchor's alone decides
         if s_anchor is None or cfg.anchor_scale < 1:
@@ -380,16 +381,18 @@ class MonoEMGS:
         if self.anchor_world is None:
             return None
         src = pa.pts_cam.reshape(-1, 3)
-        ok = (pa.conf.ravel() >= self.cfg.min_conf) & np.isfinite(self.anchor_world).all(1) & (src[:, 2] > 0)
+        ok = (pa.conf.ravel() >= self.cfg.min_conf) & self._anchor_finite & (src[:, 2] > 0)
         if ok.sum() < 100:
             return None
-        step = self._pair_stride(int(ok.sum()))
-        return _robust_sim3(src[ok][::step], self.anchor_world[ok][::step])[2]
+        sel = self._pairs(ok)
+        return _robust_sim3(src[sel], self.anchor_world[sel])[2]
 
-    def _pair_stride(self, n: int) -> int:
-        """Every 3rd of ``n`` pixel pairs, or every k-th keeping at most ``coarse_pairs`` (a robust Sim(3) gains
-        nothing from more; at 640x480 they cost 60 ms a frame)."""
-        return max(3, -(-n // self.cfg.coarse_pairs))
+    def _pairs(self, ok: np.ndarray) -> np.ndarray:
+        """The pixel pairs a robust Sim(3) uses, as indices: of the ``n`` pixels with ``ok``, every 3rd, or every
+        k-th keeping at most ``coarse_pairs`` (a robust Sim(3) gains nothing from more; at 640x480 they cost
+        60 ms a frame)."""
+        idx = np.flatnonzero(ok)
+        return idx[::max(3, -(-len(idx) // self.cfg.coarse_pairs))]
 
     def _const_velocity(self) -> np.ndarray:
         """The next pose if the camera repeats its last motion (rigid: see ``poses.constant_velocity``)."""

@@ -37,22 +37,33 @@ def pointmap_normals(pts: np.ndarray, stride: int = 1) -> np.ndarray:
     map's there."""
     s = max(1, stride)
     H, W = pts.shape[:2]
-    rows, cols = np.arange(s // 2, H, s), np.arange(s // 2, W, s)
-    pts_s = pts[np.ix_(rows, cols)]
+    o = s // 2
+    pts_s = pts[o::s, o::s]
     dx = np.zeros_like(pts_s)
     dy = np.zeros_like(pts_s)
-    ci = (cols >= 1) & (cols <= W - 2)  # central differences exist inside the image
-    ri = (rows >= 1) & (rows <= H - 2)
-    dx[:, ci] = pts[rows][:, cols[ci] + 1] - pts[rows][:, cols[ci] - 1]
-    dy[ri] = pts[rows[ri] + 1][:, cols] - pts[rows[ri] - 1][:, cols]
+    # central differences exist inside the image: the sampled columns (rows) in [1, W - 2] ([1, H - 2]), as slices
+    c0, c1 = _inner(o, s, W)
+    if c1 > c0:
+        rows = pts[o::s]
+        dx[:, c0:c1] = rows[:, o + c0 * s + 1:o + (c1 - 1) * s + 2:s] - rows[:, o + c0 * s - 1:o + (c1 - 1) * s:s]
+    r0, r1 = _inner(o, s, H)
+    if r1 > r0:
+        dy[r0:r1] = pts[o + r0 * s + 1:o + (r1 - 1) * s + 2:s, o::s] - pts[o + r0 * s - 1:o + (r1 - 1) * s:s, o::s]
     pts = pts_s
     n = np.cross(dx, dy)
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     n = n / np.maximum(norm, 1e-12)
     flip = np.sum(n * pts, -1) > 0  # camera at the origin: normals point back at it
-    n[flip] *= -1
+    np.negative(n, out=n, where=flip[..., None])
     n[norm[..., 0] < 1e-12] = 0
     return n
+
+
+def _inner(o: int, s: int, n: int) -> tuple[int, int]:
+    """Of the samples o, o + s, ... < n, the positions [first, last + 1) of those in [1, n - 2]."""
+    first = max(0, -(-(1 - o) // s))
+    last = (n - 2 - o) // s if n - 2 >= o else -1
+    return first, max(first, last + 1)
 
 
 def observe(pred, rgb: np.ndarray, stride: int, min_conf: float, max_depth: float = 0.0, features=None) -> Observation:

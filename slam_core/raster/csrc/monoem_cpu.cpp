@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 // The argument check of the per-point kernels (here and in prior_cpu.cpp, which declares it).
@@ -306,10 +307,61 @@ torch::Tensor em_accumulate(torch::Tensor pts, torch::Tensor colors, torch::Tens
   return out;
 }
 
+// The feature rule of gmm.gaussians_from_clusters: per cluster (members rows[starts[c] ... + counts[c]) of
+// feats, the points sorted by cluster), the member whose feature is closest (largest dot product) to the
+// members' average weighted by wk (their Mahalanobis kernels), the first such member on a tie; returns
+// each cluster's chosen position in rows. The average is not normalised (a positive factor leaves the
+// choice unchanged); the sums are float64 in member order, where NumPy used reduceat and einsum, so the
+// choice is NumPy's except where two members' scores agree to rounding (tests/test_monoem.py compares).
+torch::Tensor feature_choice(torch::Tensor feats, torch::Tensor rows, torch::Tensor wk, torch::Tensor starts,
+                             torch::Tensor counts) {
+  check_cpu(feats, "feats", torch::kFloat32, 2);
+  check_cpu(rows, "rows", torch::kInt64, 1);
+  check_cpu(wk, "wk", torch::kFloat64, 1);
+  check_cpu(starts, "starts", torch::kInt64, 1);
+  check_cpu(counts, "counts", torch::kInt64, 1);
+  const int64_t n = rows.size(0), nf = feats.size(0), dim = feats.size(1), k = starts.size(0);
+  TORCH_CHECK(wk.size(0) == n && counts.size(0) == k, "feature_choice: rows / wk and starts / counts differ in length");
+  const float* F = feats.data_ptr<float>();
+  const int64_t* R = rows.data_ptr<int64_t>();
+  const double* W = wk.data_ptr<double>();
+  const int64_t* S = starts.data_ptr<int64_t>();
+  const int64_t* C = counts.data_ptr<int64_t>();
+  for (int64_t c = 0; c < k; ++c)
+    TORCH_CHECK(C[c] > 0 && S[c] >= 0 && S[c] + C[c] <= n, "feature_choice: cluster ", c, " lies outside rows");
+  for (int64_t i = 0; i < n; ++i) TORCH_CHECK(R[i] >= 0 && R[i] < nf, "feature_choice: row out of range");
+  auto out = torch::empty({k}, torch::kInt64);
+  int64_t* O = out.data_ptr<int64_t>();
+#pragma omp parallel
+  {
+    std::vector<double> avg(dim);
+#pragma omp for schedule(dynamic, 4)
+    for (int64_t c = 0; c < k; ++c) {
+      std::fill(avg.begin(), avg.end(), 0.0);
+      for (int64_t i = S[c]; i < S[c] + C[c]; ++i) {
+        const float* f = F + R[i] * dim;
+        const double w = W[i];
+        for (int64_t d = 0; d < dim; ++d) avg[d] += w * (double)f[d];
+      }
+      int64_t best = S[c];
+      double best_s = -std::numeric_limits<double>::infinity();
+      for (int64_t i = S[c]; i < S[c] + C[c]; ++i) {
+        const float* f = F + R[i] * dim;
+        double sc = 0.0;
+        for (int64_t d = 0; d < dim; ++d) sc += (double)f[d] * avg[d];
+        if (sc > best_s) { best_s = sc; best = i; }
+      }
+      O[c] = best;
+    }
+  }
+  return out;
+}
+
 void register_monoem(pybind11::module& mod) {
   mod.def("sim3_moments", &sim3_moments, "Umeyama's moments of the kept point pairs");
   mod.def("sim3_trim", &sim3_trim, "the pairs within the q-th percentile of the Sim(3) residuals");
   mod.def("em_pairs", &em_pairs, "MonoEM-GS' E-step terms per (point, candidate) pair");
   mod.def("em_accumulate", &em_accumulate, "the online M-step's weighted sums per Gaussian");
   mod.def("feature_sample", &feature_sample, "bilinear, re-normalised features at pixels");
+  mod.def("feature_choice", &feature_choice, "each cluster's member nearest its kernel-weighted average feature");
 }

@@ -505,6 +505,7 @@ void register_icp(pybind11::module& mod);      // icp_cpu.cpp
 void register_project(pybind11::module& mod);  // project_cpu.cpp
 void register_monoem(pybind11::module& mod);   // monoem_cpu.cpp
 void register_prior(pybind11::module& mod);    // prior_cpu.cpp
+void register_knn(pybind11::module& mod);      // knn_cpu.cpp
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, mod) {
   mod.def("bin_and_sort", &bin_and_sort, "bin Gaussians into 16x16 tiles, sort each tile by depth");
@@ -514,4 +515,5 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, mod) {
   register_project(mod);
   register_monoem(mod);
   register_prior(mod);
+  register_knn(mod);
 }
