@@ -94,6 +94,11 @@ def test_builtin_suites_expand_to_the_documented_jobs():
     # a job's id is its content: the same job in another suite file is the same id (its result is reused)
     again = parse_suite(Path(indoor.path).read_text().replace('name = "indoor"', 'name = "mine"'), "mine.toml")
     assert [j.id for j in again.jobs] == [j.id for j in indoor.jobs]
+    # indoor-draws: the same rooms, each with run seeds 0-2; its run-seed-0 jobs are indoor's (the same content hash)
+    draws = load_suite("indoor-draws")
+    assert len(draws.jobs) == 36 and sorted((j.sequence["seed"], j.sequence["texture"], j.run["seed"]) for j in draws.jobs) == sorted(
+        (s, t, r) for s in range(1, 7) for t in ("rich", "poor") for r in range(3))
+    assert {j.id.rsplit("-", 1)[1] for j in draws.jobs if j.run["seed"] == 0} == {j.id.rsplit("-", 1)[1] for j in indoor.jobs}
 
 
 def test_set_overrides_and_run_axes_change_the_job():
