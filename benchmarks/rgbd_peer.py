@@ -8,7 +8,9 @@ SE(3)-aligned RMSE against the reference poses. MonoEM-GS runs with the scale he
 metric prior, ``scale auto``) once per tracking ICP variant (``--fine-icp``), and with a Sim(3) scale
 estimated per frame (before) with the first;
 the Sim(3) fit's scale and scale drift show what that estimate does. Last line: JSON with each
-system's ATE and seconds per frame.
+system's ATE and seconds per frame. Each system's clock covers its frames (reading them included), not its
+one-time set-up: Open3D's import and model are made before its clock starts, and so are MonoEM-GS' imports
+(torch, the pipeline) and the compiled extension's load, before its first run.
 """
 
 from __future__ import annotations
@@ -74,8 +76,12 @@ def main():
     P_o3d, spf_o3d = open3d_peer(seq, a.voxel)
     m_o3d = evaluate_trajectory(t_gt, T_gt0, t_gt, P_o3d, align="se3", associate=False)
 
+    import slam_core.monoem.pipeline  # noqa: F401  (the one-time set-up, off the clock as Open3D's is)
     from slam_core.monoem.config import MonoEMConfig
     from slam_core.monoem.run import run_monoem
+    from slam_core.raster._ext import load
+
+    load()
 
     from slam_core.io.tum import read_tum
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam_core.priors.base import GeometryPrior, PriorBatch, PriorError, PriorFrame
+from slam_core.priors.base import GeometryPrior, LazyFrames, PriorBatch, PriorError, PriorFrame
 
 
 class SensorPrior(GeometryPrior):
@@ -18,13 +18,22 @@ class SensorPrior(GeometryPrior):
         return {"prior": "sensor", "max_depth": self.max_depth}
 
     def predict(self, frames, pairs=()) -> PriorBatch:
-        out = []
+        """Each frame's depth as it is (non-finite and, with ``max_depth``, farther depths 0: no confidence),
+        back-projected when the system reads the frame (MonoEM-GS reads two or three of a batch's six); a
+        frame without depth, or without one valid depth, is refused here, for the whole batch."""
+        depths = []
         for f in frames:
             if f.depth is None:
                 raise PriorError(f"frame {f.index} has no sensor depth (use a geometry prior for monocular data)")
             d = np.where(np.isfinite(f.depth), f.depth, 0).astype(np.float32)
             if self.max_depth > 0:
                 d = np.where(d <= self.max_depth, d, 0).astype(np.float32)
-            out.append(PriorFrame(f.index, f.camera.backproject_depth(d, np.float32), d,
-                                  (d > 0).astype(np.float32)))
-        return PriorBatch(out).check()
+            if not (d > 0).any():
+                raise PriorError(f"prior output for frame {f.index} is empty (no confident pixel)")
+            depths.append(d)
+
+        def make(k: int) -> PriorFrame:
+            f, d = frames[k], depths[k]
+            return PriorFrame(f.index, f.camera.backproject_depth(d, np.float32), d, (d > 0).astype(np.float32))
+
+        return PriorBatch(LazyFrames(len(frames), make)).check()
