@@ -141,6 +141,32 @@ def test_native_colored_icp_correspondences_are_the_exhaustive_search():
     assert T_one.numpy().tobytes() == T_out.numpy().tobytes() and stats_one.tolist() == stats.tolist()
 
 
+def test_native_colored_icp_on_a_target_wider_than_its_grid():
+    """A target whose bounding box would need far more grid cells than it has points (a room plus a few
+    points a kilometre away) gets a coarser grid, and source points outside the box find nothing there: the
+    correspondences must still be the exhaustive search's."""
+    from scipy.spatial import cKDTree
+
+    from slam_core.raster._ext import load
+    from slam_core.registration import _native_voxels, _tensor
+
+    tgt = box_scene(12000).with_normals(radius=0.15)
+    far = np.array([[900.0, -400.0, 50.0], [-800.0, 300.0, -600.0]])
+    tgt = PointSet(np.vstack([tgt.points, far]), np.vstack([tgt.normals, [[1, 0, 0], [0, 1, 0]]]),
+                   np.vstack([tgt.colors, [[0.5] * 3] * 2]))
+    src = box_scene(9000, seed=9).transformed(np.linalg.inv(known_T(seed=8, rot=0.04, trans=0.04)))
+    src = PointSet(np.vstack([src.points, [[2000.0, 0, 0]]]), None, np.vstack([src.colors, [[0.5] * 3]]))
+    v = 0.04
+    s, t = _native_voxels(src, v, normals=False), _native_voxels(tgt, v, normals=True)
+    T_out, stats = load().colored_icp_level(*[_tensor(a) for a in (s.points, s.colors, t.points, t.normals, t.colors,
+                                                                   np.eye(4))], 1.5 * v, 30, 0.968, 1e-6, 1e-6)
+    _, rmse, count, _ = stats.tolist()
+    X = s.points @ T_out.numpy()[:3, :3].T + T_out.numpy()[:3, 3]
+    d, _ = cKDTree(t.points).query(X, distance_upper_bound=1.5 * v)
+    hit = np.isfinite(d)
+    assert count == hit.sum() > 0.5 * len(X) and rmse == pytest.approx(np.sqrt(np.mean(d[hit] ** 2)), rel=1e-12)
+
+
 def test_native_voxel_downsampling_groups_and_averages_as_open3d():
     from slam_core.registration import _native_voxels
 

@@ -11,6 +11,7 @@ from slam_core.monoem.config import EMParams, RasterRefineParams
 from slam_core.raster._ext import load
 from slam_core.geometry.rotations import quat_wxyz_from_matrix
 from slam_core.slam.points import Observation
+from slam_core.utils.arrays import row_max, row_min
 
 CHI2_3_99 = 11.34
 
@@ -151,13 +152,13 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     if use_feats:
         score = score + params.w_feature * fcos
     score = np.where(gate, score, -np.inf)
-    best = score.max(1)
+    best = row_max(score)
     has = np.isfinite(best)
     r = np.zeros_like(score)
     r[has] = np.exp(score[has] - best[has, None])
     r[has] /= r[has].sum(1, keepdims=True)
     # quality: how well the best candidate explains the point (1 at the mean, exp(-d2/2) falling)
-    q = np.where(has, np.exp(-0.5 * np.where(gate, d2, np.inf).min(1)), 0.0)
+    q = np.where(has, np.exp(-0.5 * row_min(np.where(gate, d2, np.inf))), 0.0)
     fuse = has & (q >= params.min_quality)
     unexplained = ~has
     # the weighted sums per Gaussian over the fused points' pairs, w = r conf (compiled, csrc/monoem_cpu.cpp: the

@@ -20,6 +20,7 @@ from slam_core.registration import (PointSet, ProjectiveTarget, RegistrationErro
 from slam_core.slam.buffer import KeyframeBuffer
 from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
+from slam_core.utils.arrays import bounds, finite_rows
 
 
 def _robust_sim3(src, dst, iters=3, with_scale=True):
@@ -140,7 +141,7 @@ class MonoEMGS:
             self.world_pts[f.index] = transform_points(T, p.pts_cam.reshape(-1, 3))
             if f is frames[0]:  # the anchor's prediction in the world where confident (the scale reference)
                 self.anchor_world = np.where(p.conf.reshape(-1, 1) >= self.cfg.min_conf, self.world_pts[f.index], np.nan)
-                self._anchor_finite = np.isfinite(self.anchor_world).all(1)
+                self._anchor_finite = finite_rows(self.anchor_world)
             obs_all.append(obs_f.transformed(T))
             self.buffer.push(f.index, f)
             out.append(FrameResult(f.index, T, FrameStatus.INIT, True, float("nan") if fit is None else fit))
@@ -201,7 +202,7 @@ class MonoEMGS:
         # prediction already placed in the world (same pixels: a robust Sim(3) on pixel pairs)
         Wb = self.world_pts[last.index]
         src = pb.pts_cam.reshape(-1, 3)
-        ok = (pb.conf.ravel() >= cfg.min_conf) & np.isfinite(Wb).all(1) & (src[:, 2] > 0)
+        ok = (pb.conf.ravel() >= cfg.min_conf) & finite_rows(Wb) & (src[:, 2] > 0)
         if ok.sum() < 100:
             return self._lost(frame, "too few confident pixels in the prediction")
         sel = self._pairs(ok)
@@ -279,7 +280,8 @@ class MonoEMGS:
         grid search / Open3D's KD-tree: the same objective and steps), "projective" by projecting into the samples
         binned in the frame's camera."""
         cfg = self.cfg
-        target = _map_samples(self.map, src.points.min(0) - cfg.submap_margin, src.points.max(0) + cfg.submap_margin)
+        lo, hi = bounds(src.points)
+        target = _map_samples(self.map, lo - cfg.submap_margin, hi + cfg.submap_margin)
         if len(target) < 50:
             return np.eye(4), 0.0
         try:

@@ -228,6 +228,7 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
     from slam_core.data import open_sequence
     from slam_core.slam.run_folder import resolve_prior, write_run
     from slam_core.utils.progress import Progress
+    from slam_core.utils.threads import serial_blas
 
     spec = get_system(key)
     seq = open_sequence(data)
@@ -249,24 +250,25 @@ def _run_variant(key: str, data, out: Path, cfg, variant: Variant, progress: boo
                    initial=state["done"] if state else 0)
     reset_peak_rss()  # each variant's own peak (the variants of a run share one process)
     t_start = time.perf_counter()
-    if state is not None:
-        slam, done, wall_before = state["slam"], state["done"], state["wall_s"]
-        _set_rng_states(state["rng"])
-        _, extra = spec.build(cfg, seq, prior, variant)  # the extra config.json entries only
-    else:
-        slam, extra = spec.build(cfg, seq, prior, variant)
-        slam.initialize([frame(i) for i in init])
-        bar.update(len(init))
-        done, wall_before = len(init), 0.0
-    for k in range(done, n):
-        slam.step(frame(order[k]))
-        bar.update()
-        if checkpoint_every > 0 and (k + 1) % checkpoint_every == 0 and k + 1 < n:
-            _save_checkpoint(ck_path, slam, k + 1, wall_before + time.perf_counter() - t_start, fp)
-            od.keep_on_failure = True
-        if live_every > 0 and (k + 1) % live_every == 0 and k + 1 < n:
-            write_live(out / LIVE_NAME, key, seq, slam, cfg, data, k + 1)
-    gmap = slam.finalize()
+    with serial_blas():  # the loop's NumPy BLAS calls are small: its thread pool only contends (utils.threads)
+        if state is not None:
+            slam, done, wall_before = state["slam"], state["done"], state["wall_s"]
+            _set_rng_states(state["rng"])
+            _, extra = spec.build(cfg, seq, prior, variant)  # the extra config.json entries only
+        else:
+            slam, extra = spec.build(cfg, seq, prior, variant)
+            slam.initialize([frame(i) for i in init])
+            bar.update(len(init))
+            done, wall_before = len(init), 0.0
+        for k in range(done, n):
+            slam.step(frame(order[k]))
+            bar.update()
+            if checkpoint_every > 0 and (k + 1) % checkpoint_every == 0 and k + 1 < n:
+                _save_checkpoint(ck_path, slam, k + 1, wall_before + time.perf_counter() - t_start, fp)
+                od.keep_on_failure = True
+            if live_every > 0 and (k + 1) % live_every == 0 and k + 1 < n:
+                write_live(out / LIVE_NAME, key, seq, slam, cfg, data, k + 1)
+        gmap = slam.finalize()
     wall = wall_before + time.perf_counter() - t_start
     if spec.after is not None:
         gmap = spec.after(slam, seq, gmap)

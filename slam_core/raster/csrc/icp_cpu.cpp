@@ -11,8 +11,9 @@
 //   a Gauss-Newton step over the twist (omega, t), applied on the left as Rz Ry Rx and t;
 //   stop when fitness and inlier RMSE both change by less than the criteria, or after max_iter.
 //
-// Nearest neighbours come from a uniform hash grid (cell = twice the search radius, so a query looks
-// in at most 2 x 2 x 2 cells) instead of a KD-tree: exact within the radius, no tree to build. From the
+// Nearest neighbours come from a uniform grid over the target's bounding box (cell = twice the search
+// radius, so a query looks in at most 2 x 2 x 2 cells, read as runs of cells along x) instead of a
+// KD-tree: exact within the radius, no tree to build. From the
 // second iteration on, a point's search radius is its last correspondence's distance (the correspondence
 // moves little between steps; every nearer point is inside it, so the result is the full search's), and
 // the target gradients are made only for the points that become correspondences: the same values as
@@ -34,7 +35,6 @@
 namespace {
 
 constexpr int64_t BLOCK = 256;
-constexpr int64_t GRID_OFF = int64_t(1) << 20;  // cell coordinates in [-2^20, 2^20): 21 bits each
 
 void check_f64(const torch::Tensor& t, const char* name, int64_t cols) {
   TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == torch::kFloat64 && t.is_contiguous(), name,
@@ -48,80 +48,82 @@ inline uint64_t mix(uint64_t x) {  // splitmix64's finaliser
   return x ^ (x >> 31);
 }
 
-// Points binned into cubic cells; every cell's points in increasing index order.
-class HashGrid {
+// Points binned into cubic cells over their bounding box (x fastest, then y, then z), every cell's points in
+// increasing index order and the cells in that flat order in memory: the cells of one (y, z) row are one
+// contiguous run, so a query reads a run per row instead of looking cells up one by one. The cell is the size
+// asked for, or larger where the box would need more than max(2^12, 16 n) cells (a sparse, wide cloud): the
+// search stays exact either way, only slower.
+class Grid {
  public:
-  HashGrid(const double* pts, int64_t n, double cell) : inv_(1.0 / cell) {
-    std::vector<int64_t> key(n);
-    for (int64_t i = 0; i < n; ++i) key[i] = pack(cell_of(pts[3 * i]), cell_of(pts[3 * i + 1]), cell_of(pts[3 * i + 2]));
-    order_.resize(n);
-    std::iota(order_.begin(), order_.end(), 0);
-    std::stable_sort(order_.begin(), order_.end(), [&key](int32_t a, int32_t b) { return key[a] < key[b]; });
-    int64_t cells = 0;
-    for (int64_t k = 0; k < n; ++k) cells += (k == 0 || key[order_[k]] != key[order_[k - 1]]);
-    uint64_t size = 16;
-    while (size < 2 * (uint64_t)cells) size <<= 1;
-    mask_ = size - 1;
-    slot_key_.assign(size, -1);
-    slot_begin_.assign(size, 0);
-    slot_end_.assign(size, 0);
-    for (int64_t k = 0; k < n;) {
-      int64_t e = k + 1;
-      while (e < n && key[order_[e]] == key[order_[k]]) ++e;
-      uint64_t s = mix((uint64_t)key[order_[k]]) & mask_;
-      while (slot_key_[s] != -1) s = (s + 1) & mask_;
-      slot_key_[s] = key[order_[k]];
-      slot_begin_[s] = (int32_t)k;
-      slot_end_[s] = (int32_t)e;
-      k = e;
+  Grid(const double* pts, int64_t n, double cell) {
+    double hi[3] = {0, 0, 0};
+    for (int a = 0; a < 3; ++a) lo_[a] = hi[a] = n > 0 ? pts[a] : 0.0;
+    for (int64_t i = 1; i < n; ++i)
+      for (int a = 0; a < 3; ++a) {
+        lo_[a] = std::min(lo_[a], pts[3 * i + a]);
+        hi[a] = std::max(hi[a], pts[3 * i + a]);
+      }
+    const double cap = std::max(4096.0, 16.0 * (double)n);
+    double h = cell;
+    for (;;) {
+      double cells = 1.0;
+      for (int a = 0; a < 3; ++a) cells *= std::floor((hi[a] - lo_[a]) / h) + 1.0;
+      if (cells <= cap) break;
+      h *= 1.25;
     }
-    sorted_.resize(3 * n);  // the points in cell order: a cell's points contiguous in memory
-    for (int64_t k = 0; k < n; ++k)
-      for (int a = 0; a < 3; ++a) sorted_[3 * k + a] = pts[3 * order_[k] + a];
+    inv_ = 1.0 / h;
+    for (int a = 0; a < 3; ++a) n_[a] = (int64_t)std::floor((hi[a] - lo_[a]) * inv_) + 1;
+    const int64_t cells = n_[0] * n_[1] * n_[2];
+    std::vector<int64_t> cell_of(n);
+    start_.assign(cells + 1, 0);
+    for (int64_t i = 0; i < n; ++i) {
+      int64_t c[3];
+      for (int a = 0; a < 3; ++a) c[a] = std::min(n_[a] - 1, (int64_t)std::floor((pts[3 * i + a] - lo_[a]) * inv_));
+      cell_of[i] = (c[2] * n_[1] + c[1]) * n_[0] + c[0];
+      start_[cell_of[i] + 1]++;
+    }
+    for (int64_t c = 0; c < cells; ++c) start_[c + 1] += start_[c];
+    std::vector<int32_t> fill(start_.begin(), start_.end() - 1);
+    order_.resize(n);
+    sorted_.resize(3 * n);
+    for (int64_t i = 0; i < n; ++i) {  // index order: increasing within a cell
+      const int32_t k = fill[cell_of[i]]++;
+      order_[k] = (int32_t)i;
+      for (int a = 0; a < 3; ++a) sorted_[3 * (int64_t)k + a] = pts[3 * i + a];
+    }
   }
 
-  // Calls f(j, squared distance) for every point j with |p_j - q| < r (r at most half a cell).
+  // Calls f(j, squared distance) for every point j with |p_j - q| < r, in no particular order (the callers'
+  // results do not depend on it: nearest with ties by index, neighbours sorted by (distance, index)).
   template <class F>
   void for_each_within(const double* q, double r, F&& f) const {
     int64_t lo[3], hi[3];
-    for (int a = 0; a < 3; ++a) {
-      lo[a] = cell_of(q[a] - r);
-      hi[a] = cell_of(q[a] + r);
+    for (int a = 0; a < 3; ++a) {  // the cells the ball touches, widened by a millionth of a cell for rounding
+      const double c0 = std::floor((q[a] - r - lo_[a]) * inv_ - 1e-6), c1 = std::floor((q[a] + r - lo_[a]) * inv_ + 1e-6);
+      if (!(c1 >= 0.0) || !(c0 <= (double)(n_[a] - 1))) return;  // outside the box (or not finite)
+      lo[a] = c0 < 0.0 ? 0 : (int64_t)c0;
+      hi[a] = c1 > (double)(n_[a] - 1) ? n_[a] - 1 : (int64_t)c1;
     }
     const double r2 = r * r;
-    for (int64_t x = lo[0]; x <= hi[0]; ++x)
-      for (int64_t y = lo[1]; y <= hi[1]; ++y)
-        for (int64_t z = lo[2]; z <= hi[2]; ++z) {
-          const int64_t k = pack(x, y, z);
-          uint64_t s = mix((uint64_t)k) & mask_;
-          while (slot_key_[s] != -1 && slot_key_[s] != k) s = (s + 1) & mask_;
-          if (slot_key_[s] == -1) continue;
-          const double* p = sorted_.data() + 3 * (int64_t)slot_begin_[s];
-          for (int32_t m = slot_begin_[s]; m < slot_end_[s]; ++m, p += 3) {
-            const double dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
-            const double d2 = dx * dx + dy * dy + dz * dz;
-            if (d2 < r2) f(order_[m], d2);
-          }
+    for (int64_t z = lo[2]; z <= hi[2]; ++z)
+      for (int64_t y = lo[1]; y <= hi[1]; ++y) {
+        const int64_t row = (z * n_[1] + y) * n_[0];
+        const int32_t e = start_[row + hi[0] + 1];
+        int32_t m = start_[row + lo[0]];
+        for (const double* p = sorted_.data() + 3 * (int64_t)m; m < e; ++m, p += 3) {
+          const double dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
+          const double d2 = dx * dx + dy * dy + dz * dz;
+          if (d2 < r2) f(order_[m], d2);
         }
+      }
   }
 
  private:
-  int64_t cell_of(double v) const {
-    const double c = std::floor(v * inv_);
-    TORCH_CHECK(c > -(double)GRID_OFF && c < (double)GRID_OFF - 1, "coloured ICP: a point lies too far from the origin for "
-                "the neighbour grid (", v, " m at cell size ", 1.0 / inv_, " m)");
-    return (int64_t)c;
-  }
-  static int64_t pack(int64_t x, int64_t y, int64_t z) {
-    return ((x + GRID_OFF) << 42) | ((y + GRID_OFF) << 21) | (z + GRID_OFF);
-  }
-
-  double inv_;
-  uint64_t mask_ = 0;
-  std::vector<int32_t> order_;
+  double lo_[3], inv_;
+  int64_t n_[3];
+  std::vector<int32_t> start_;  // [cells + 1]: cell c's points are sorted_[start_[c], start_[c + 1])
+  std::vector<int32_t> order_;  // their indices
   std::vector<double> sorted_;
-  std::vector<int64_t> slot_key_;
-  std::vector<int32_t> slot_begin_, slot_end_;
 };
 
 inline double intensity(const double* c) { return (c[0] + c[1] + c[2]) / 3.0; }
@@ -196,7 +198,9 @@ class ColorGradients {
     });
     const size_t keep = std::min(nb.size(), (size_t)(max_nn_ - 1));  // the point itself is one of max_nn
     if (keep < 3) return;
-    std::partial_sort(nb.begin(), nb.begin() + keep, nb.end());
+    // the keep nearest in ascending (distance, index): the order the sums below run in
+    if (keep < nb.size()) std::nth_element(nb.begin(), nb.begin() + keep, nb.end());
+    std::sort(nb.begin(), nb.begin() + keep);
     const double* vt = P + 3 * (int64_t)k;
     const double* nt = N + 3 * (int64_t)k;
     const double it = intensity(C + 3 * (int64_t)k);
@@ -222,7 +226,7 @@ class ColorGradients {
   const double *P_, *N_, *C_;
   double radius_;
   int max_nn_;
-  HashGrid grid_;
+  Grid grid_;
   std::vector<double> G_;
   std::vector<uint8_t> made_;
   std::vector<int32_t> todo_;
@@ -276,7 +280,7 @@ std::vector<torch::Tensor> colored_icp_level(torch::Tensor src_pts, torch::Tenso
   const bool photometric = lambda_geometric < 1.0;
   std::unique_ptr<ColorGradients> G;
   if (photometric) G = std::make_unique<ColorGradients>(P, NT, CT, m, 2.0 * max_dist, 30);
-  const HashGrid grid(P, m, 2.0 * max_dist);
+  const Grid grid(P, m, 2.0 * max_dist);
   const double sg = std::sqrt(lambda_geometric), sp = std::sqrt(1.0 - lambda_geometric);
 
   double T[16];
@@ -426,21 +430,42 @@ std::vector<torch::Tensor> voxel_downsample(torch::Tensor pts, torch::Tensor nrm
     for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], P[3 * i + a]);
   for (int a = 0; a < 3; ++a) lo[a] -= voxel * 0.5;
   std::vector<int64_t> key(n);
+  bool ok = true;
+#pragma omp parallel for schedule(static) reduction(&& : ok)
   for (int64_t i = 0; i < n; ++i) {
-    int64_t c[3];
+    int64_t c[3] = {0, 0, 0};
     for (int a = 0; a < 3; ++a) {
       const double f = std::floor((P[3 * i + a] - lo[a]) / voxel);
-      TORCH_CHECK(f >= 0 && f < (double)(int64_t(1) << 21), "voxel_downsample: the cloud spans more than 2^21 voxels "
-                  "along an axis (voxel ", voxel, " m)");
-      c[a] = (int64_t)f;
+      if (f >= 0 && f < (double)(int64_t(1) << 21)) c[a] = (int64_t)f;
+      else ok = false;
     }
     key[i] = (c[0] << 42) | (c[1] << 21) | c[2];
   }
-  std::vector<int32_t> order(n);
-  std::iota(order.begin(), order.end(), 0);
-  std::stable_sort(order.begin(), order.end(), [&key](int32_t a, int32_t b) { return key[a] < key[b]; });
-  int64_t m = 0;
-  for (int64_t k = 0; k < n; ++k) m += (k == 0 || key[order[k]] != key[order[k - 1]]);
+  TORCH_CHECK(ok, "voxel_downsample: the cloud spans more than 2^21 voxels along an axis (voxel ", voxel, " m)");
+  // each point's voxel slot (slots numbered in order of first appearance) through an open-addressing table,
+  // then the voxels ranked by key: the sums below run over a voxel's points in index order, as a stable sort
+  // by key would visit them, so the averages are the same bits
+  uint64_t size = 16;
+  while (size < 2 * (uint64_t)n) size <<= 1;
+  const uint64_t mask = size - 1;
+  std::vector<int64_t> table_key(size, -1);
+  std::vector<int32_t> table_slot(size, 0), slot(n);
+  std::vector<int64_t> slot_key;
+  for (int64_t i = 0; i < n; ++i) {
+    uint64_t h = mix((uint64_t)key[i]) & mask;
+    while (table_key[h] != -1 && table_key[h] != key[i]) h = (h + 1) & mask;
+    if (table_key[h] == -1) {
+      table_key[h] = key[i];
+      table_slot[h] = (int32_t)slot_key.size();
+      slot_key.push_back(key[i]);
+    }
+    slot[i] = table_slot[h];
+  }
+  const int64_t m = (int64_t)slot_key.size();
+  std::vector<int32_t> by_key(m), rank(m);
+  std::iota(by_key.begin(), by_key.end(), 0);
+  std::sort(by_key.begin(), by_key.end(), [&slot_key](int32_t a, int32_t b) { return slot_key[a] < slot_key[b]; });
+  for (int64_t r = 0; r < m; ++r) rank[by_key[r]] = (int32_t)r;
   auto out_p = torch::zeros({m, 3}, torch::dtype(torch::kFloat64));
   auto out_n = torch::zeros({has_n ? m : 0, 3}, torch::dtype(torch::kFloat64));
   auto out_c = torch::zeros({has_c ? m : 0, 3}, torch::dtype(torch::kFloat64));
@@ -449,30 +474,22 @@ std::vector<torch::Tensor> voxel_downsample(torch::Tensor pts, torch::Tensor nrm
   double* oc = has_c ? out_c.data_ptr<double>() : nullptr;
   const double* N = has_n ? nrm.data_ptr<double>() : nullptr;
   const double* C = has_c ? col.data_ptr<double>() : nullptr;
-  int64_t v = -1, cnt = 0;
-  auto flush = [&]() {
-    if (v < 0) return;
-    for (int a = 0; a < 3; ++a) {
-      op[3 * v + a] /= (double)cnt;
-      if (on) on[3 * v + a] /= (double)cnt;
-      if (oc) oc[3 * v + a] /= (double)cnt;
-    }
-  };
-  for (int64_t k = 0; k < n; ++k) {
-    const int32_t i = order[k];
-    if (k == 0 || key[i] != key[order[k - 1]]) {
-      flush();
-      ++v;
-      cnt = 0;
-    }
-    ++cnt;
+  std::vector<int64_t> cnt(m, 0);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t v = rank[slot[i]];
+    ++cnt[v];
     for (int a = 0; a < 3; ++a) {
       op[3 * v + a] += P[3 * i + a];
       if (on) on[3 * v + a] += N[3 * i + a];
       if (oc) oc[3 * v + a] += C[3 * i + a];
     }
   }
-  flush();
+  for (int64_t v = 0; v < m; ++v)
+    for (int a = 0; a < 3; ++a) {
+      op[3 * v + a] /= (double)cnt[v];
+      if (on) on[3 * v + a] /= (double)cnt[v];
+      if (oc) oc[3 * v + a] /= (double)cnt[v];
+    }
   return {out_p, out_n, out_c};
 }
 
