@@ -137,3 +137,27 @@ def test_exrs_of_older_sequences_still_read(tmp_path):
     write_exr(tmp_path / "x.exr", {"D": z})
     with pytest.raises(FormatError, match=r"x.exr: EXR has no channel 'Z' \(or 'Y'\)"):
         read_depth_exr(tmp_path / "x.exr")
+
+
+def test_read_concurrently_keeps_order_and_the_first_failure(tmp_path):
+    """Two threads decode a frame's images: results in argument order, the first failure in argument order
+    raised (as a serial read would), corrupt files quiet on both threads and the descriptors restored."""
+    import os
+
+    from slam_core.io.images import read_concurrently, read_png, write_png
+
+    imgs = [np.full((4, 5), k, np.uint16) for k in range(5)]
+    paths = [tmp_path / f"{k}.png" for k in range(5)]
+    for p, im in zip(paths, imgs):
+        write_png(p, im)
+    got = read_concurrently(*(lambda p=p: read_png(p) for p in paths))
+    assert [g.tolist() for g in got] == [im.tolist() for im in imgs]
+    bad = [tmp_path / "bad1.png", tmp_path / "bad2.png"]
+    for p in bad:
+        p.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)  # corrupt: libpng would complain on fd 2
+    before = os.fstat(2)
+    with pytest.raises(FormatError, match="bad1.png"):
+        read_concurrently(lambda: read_png(paths[0]), lambda: read_png(bad[0]), lambda: read_png(bad[1]))
+    after = os.fstat(2)
+    assert (before.st_dev, before.st_ino) == (after.st_dev, after.st_ino)  # fd 2 is what it was
+    assert read_concurrently() == [] and read_concurrently(lambda: 7) == [7]

@@ -10,7 +10,7 @@ from slam_core.camera import PinholeCamera
 from slam_core.data.sequence import Frame, Sequence
 from slam_core.errors import DatasetError, FormatError
 from slam_core.io.exr import read_depth_exr, read_normal_exr
-from slam_core.io.images import read_color, read_label_image, read_mask_image
+from slam_core.io.images import read_color, read_concurrently, read_label_image, read_mask_image
 from slam_core.io.ply import read_ply
 from slam_core.io.tum import read_json_file, read_tum
 
@@ -236,11 +236,10 @@ class BlendslamSequence(Sequence):
         if not -self._n <= i < self._n:
             raise IndexError(f"frame {i} out of range (sequence has {self._n})")
         i %= self._n
-        rgb = self._read("rgb", i, read_color)  # grey frames are repeated into 3 channels, alpha dropped
-        depth = self._read("depth", i, read_depth_exr)
-        normal = self._read("normal", i, read_normal_exr)
-        inst = self._read("instance", i, read_label_image)
-        cls = self._read("class", i, read_label_image)
+        rgb, depth, normal, inst, cls = read_concurrently(  # grey rgb frames repeated into 3 channels, alpha dropped
+            *(lambda name=name, reader=reader: self._read(name, i, reader) for name, reader in (
+                ("rgb", read_color), ("depth", read_depth_exr), ("normal", read_normal_exr), ("instance", read_label_image),
+                ("class", read_label_image))))
         if self._undistort is not None:  # colour bilinear; depth, normals, labels nearest (never mixed)
             u = self._undistort
             rgb, depth, normal, inst, cls = u.color(rgb), u.depth(depth), u.depth(normal), u.depth(inst), u.depth(cls)

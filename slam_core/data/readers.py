@@ -33,7 +33,7 @@ import numpy as np
 from slam_core.camera import PinholeCamera
 from slam_core.data.sequence import Frame, Sequence
 from slam_core.errors import DatasetError, FormatError
-from slam_core.io.images import read_color, read_png
+from slam_core.io.images import read_color, read_concurrently, read_png
 from slam_core.io.tum import read_text_file
 
 TUM_INTRINSICS = {  # published calibrations of the TUM RGB-D cameras (colour, ROS default for depth)
@@ -279,12 +279,14 @@ class TUMSequence(_Base):
 
     def __getitem__(self, i):
         i = self._index(i)
-        rgb = _read_color(self.root / self._rgb[i])
+        reads = [lambda: _read_color(self.root / self._rgb[i])]
+        if self._depth[i] is not None:
+            reads.append(lambda: _read_depth_png(self.root / self._depth[i]))
+        rgb, d = (*read_concurrently(*reads), None)[:2]
         depth = None
         if rgb.shape[:2] != (self.native_camera.height, self.native_camera.width):
             raise DatasetError(f"{self.root / self._rgb[i]}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the sequence")
-        if self._depth[i] is not None:
-            d = _read_depth_png(self.root / self._depth[i])
+        if d is not None:
             if d.shape != rgb.shape[:2]:
                 raise DatasetError(f"{self.root / self._depth[i]}: size {d.shape[1]}x{d.shape[0]} differs from its "
                                    f"rgb frame {rgb.shape[1]}x{rgb.shape[0]}")
@@ -363,8 +365,8 @@ class SevenScenesSequence(_Base):
     def __getitem__(self, i):
         i = self._index(i)
         fid = self._ids[i]
-        rgb = _read_color(self._color[fid])
-        d = _read_depth_png(self.folder / f"frame-{fid:06d}.depth.png")
+        rgb, d = read_concurrently(lambda: _read_color(self._color[fid]),
+                                   lambda: _read_depth_png(self.folder / f"frame-{fid:06d}.depth.png"))
         if rgb.shape[:2] != (self.native_camera.height, self.native_camera.width) or d.shape != rgb.shape[:2]:
             raise DatasetError(f"{self.folder / f'frame-{fid:06d}'}: colour {rgb.shape[1]}x{rgb.shape[0]} / depth "
                                f"{d.shape[1]}x{d.shape[0]} differ from the sequence's "
@@ -664,12 +666,11 @@ class ReplicaSequence(_Base):
 
     def __getitem__(self, i):
         i = self._index(i)
-        rgb = _read_color(self._color[i])
+        rgb, d = read_concurrently(lambda: _read_color(self._color[i]), lambda: _read_depth_png(self._depth[i]))
         cam = self.native_camera
         if rgb.shape[:2] != (cam.height, cam.width):
             raise DatasetError(f"{self._color[i]}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the sequence's "
                                f"{cam.width}x{cam.height}")
-        d = _read_depth_png(self._depth[i])
         if d.shape != rgb.shape[:2]:
             raise DatasetError(f"{self._depth[i]}: size {d.shape[1]}x{d.shape[0]} differs from its colour frame "
                                f"{rgb.shape[1]}x{rgb.shape[0]}")
@@ -756,8 +757,7 @@ class ScanNetSequence(_Base):
         import cv2
 
         i = self._index(i)
-        rgb = _read_color(self._color[i])
-        d = _read_depth_png(self._depth[i])
+        rgb, d = read_concurrently(lambda: _read_color(self._color[i]), lambda: _read_depth_png(self._depth[i]))
         if (rgb.shape[1], rgb.shape[0]) != self.color_size:
             raise DatasetError(f"{self._color[i]}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the first "
                                f"colour frame's {self.color_size[0]}x{self.color_size[1]}")

@@ -13,21 +13,30 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=np.float64)
     batch = R.shape[:-2]
     R = R.reshape(-1, 3, 3)
+    m = lambda r, c: R[:, r, c]  # noqa: E731
+    tr = m(0, 0) + m(1, 1) + m(2, 2)
+    b0 = tr > 0
+    b1 = ~b0 & (m(0, 0) > m(1, 1)) & (m(0, 0) > m(2, 2))
+    b2 = ~b0 & ~b1 & (m(1, 1) > m(2, 2))
+    b3 = ~(b0 | b1 | b2)  # (also where R holds NaN, as the comparisons are false)
     q = np.empty((R.shape[0], 4))
-    for i, m in enumerate(R):
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = np.sqrt(tr + 1.0) * 2.0
-            q[i] = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
-            q[i] = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-        elif m[1, 1] > m[2, 2]:
-            s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
-            q[i] = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    # each branch over its matrices at once: the same operations in the same order as one matrix at a time
+    for b, big, rest in ((b0, None, None), (b1, 0, (1, 2)), (b2, 1, (0, 2)), (b3, 2, (0, 1))):
+        if not b.any():
+            continue
+        M = R[b]
+        e = lambda r, c: M[:, r, c]  # noqa: E731
+        if big is None:
+            s = np.sqrt(tr[b] + 1.0) * 2.0
+            q[b] = np.stack([0.25 * s, (e(2, 1) - e(1, 2)) / s, (e(0, 2) - e(2, 0)) / s, (e(1, 0) - e(0, 1)) / s], 1)
+            continue
+        s = np.sqrt(1.0 + e(big, big) - e(rest[0], rest[0]) - e(rest[1], rest[1])) * 2.0
+        if big == 0:
+            q[b] = np.stack([(e(2, 1) - e(1, 2)) / s, 0.25 * s, (e(0, 1) + e(1, 0)) / s, (e(0, 2) + e(2, 0)) / s], 1)
+        elif big == 1:
+            q[b] = np.stack([(e(0, 2) - e(2, 0)) / s, (e(0, 1) + e(1, 0)) / s, 0.25 * s, (e(1, 2) + e(2, 1)) / s], 1)
         else:
-            s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
-            q[i] = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+            q[b] = np.stack([(e(1, 0) - e(0, 1)) / s, (e(0, 2) + e(2, 0)) / s, (e(1, 2) + e(2, 1)) / s, 0.25 * s], 1)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 0] < 0] *= -1.0
     return q.reshape(*batch, 4)

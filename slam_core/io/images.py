@@ -2,12 +2,41 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
 
 from slam_core.errors import FormatError
 from slam_core.io.quiet import quiet_native_output
+
+
+def read_concurrently(*reads):
+    """Call the no-argument callables ``reads`` (a frame's image decoders: OpenCV's release the GIL) on two
+    threads, this one and one helper, and return their results in order; where some fail, the first failure
+    in argument order is raised (the one reading them one after another would raise). A thread per call, no
+    pool: nothing is left behind to break a process forked later. One read runs here, without a thread."""
+    if len(reads) < 2:
+        return [r() for r in reads]
+    out, errors = [None] * len(reads), [None] * len(reads)
+
+    def run(which):
+        for k in which:
+            try:
+                out[k] = reads[k]()
+            except BaseException as e:  # noqa: BLE001 (re-raised below, in this thread)
+                errors[k] = e
+
+    helper = threading.Thread(target=run, args=(range(1, len(reads), 2),), daemon=True)
+    helper.start()
+    try:
+        run(range(0, len(reads), 2))
+    finally:
+        helper.join()
+    for e in errors:
+        if e is not None:
+            raise e
+    return out
 
 
 def write_png(path, img: np.ndarray) -> None:
