@@ -44,6 +44,27 @@ def test_fast_path_equals_reference():
     torch.testing.assert_close(a.color[empty], bg.expand(int(empty.sum()), 3))
 
 
+def test_a_pixel_mask_gives_the_full_renders_bits_there_and_nothing_elsewhere():
+    """``pixels``: the compiled backend composites only the masked pixels (a tile stops once they are done):
+    they hold the full render's bits, every other pixel is empty (background, alpha 0, no contributor)."""
+    params = scene(n=900, seed=5)  # many opaque layers: unmasked pixels keep tiles busy after the masked ones end
+    bg = torch.tensor([0.1, 0.2, 0.3])
+    full = render(*params, CAM, T_at(0.02), topk=4, backend="cpu", background=bg)
+    g = torch.Generator().manual_seed(1)
+    mask = torch.rand(CAM.height, CAM.width, generator=g) < 0.05
+    mask[1::2] = False  # whole rows without a masked pixel too
+    part = render(*params, CAM, T_at(0.02), topk=4, backend="cpu", background=bg, pixels=mask)
+    for k in ("color", "depth", "alpha", "topk_ids", "topk_weights"):
+        a, b = getattr(full, k)[mask], getattr(part, k)[mask]
+        assert a.numpy().tobytes() == b.numpy().tobytes(), k
+    off = ~mask
+    assert bool((part.alpha[off] == 0).all()) and bool((part.topk_ids[off] == -1).all())
+    torch.testing.assert_close(part.color[off], bg.expand(int(off.sum()), 3))
+    assert full.alpha[mask].mean() > 0.3  # the masked pixels do see Gaussians
+    with pytest.raises(RasterError, match="pixels"):
+        render(*params, CAM, T_at(0.02), backend="cpu", pixels=mask[:-1])
+
+
 def test_gradients_of_fast_path_match_reference_autograd():
     res = {}
     for be, dt in (("cpu", torch.float32), ("reference", torch.float64)):

@@ -154,9 +154,10 @@ def em_step(gm: GaussianMap, obs: Observation, params: EMParams) -> tuple[Gaussi
     score = np.where(gate, score, -np.inf)
     best = row_max(score)
     has = np.isfinite(best)
-    r = np.zeros_like(score)
-    r[has] = np.exp(score[has] - best[has, None])
-    r[has] /= r[has].sum(1, keepdims=True)
+    # responsibilities: a softmax per point over its gated candidates; a point with none keeps zeros (exp(-inf)),
+    # its sum replaced by 1 (the rows with candidates are computed as on their own: no masked copies)
+    r = np.exp(score - np.where(has, best, 0.0)[:, None])
+    r /= np.where(has, r.sum(1), 1.0)[:, None]
     # quality: how well the best candidate explains the point (1 at the mean, exp(-d2/2) falling)
     q = np.where(has, np.exp(-0.5 * row_min(np.where(gate, d2, np.inf))), 0.0)
     fuse = has & (q >= params.min_quality)
@@ -225,9 +226,11 @@ def raster_refine(gm: GaussianMap, obs: Observation, unexplained: np.ndarray, ca
         return gm, stats
     T = torch.from_numpy(T_world_cam).float()
     if len(gm):
-        out = gm.render(camera, T, topk=params.merge_k)
         u = np.clip(np.round(cand.uv[:, 0]).astype(int), 0, camera.width - 1)
         v = np.clip(np.round(cand.uv[:, 1]).astype(int), 0, camera.height - 1)
+        need = np.zeros((camera.height, camera.width), bool)
+        need[v, u] = True  # only the candidates' pixels are read: the rasterizer composites only those
+        out = gm.render(camera, T, topk=params.merge_k, pixels=torch.from_numpy(need))
         alpha = out.alpha.numpy()[v, u]
         covered = alpha >= params.coverage_alpha
         merged = np.zeros(len(cand), bool)

@@ -55,7 +55,7 @@ def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opaci
            colors: torch.Tensor, camera: PinholeCamera, T_world_cam: torch.Tensor,
            pose_delta: torch.Tensor | None = None, exposure: torch.Tensor | None = None,
            background: torch.Tensor | None = None, topk: int = 0, backend: str = "auto",
-           near: float = 0.01, cull: bool = True) -> RenderOutput:
+           near: float = 0.01, cull: bool = True, pixels: torch.Tensor | None = None) -> RenderOutput:
     """Render Gaussians seen by ``camera`` at pose ``T_world_cam`` (OpenCV axes).
 
     means [N, 3], quats [N, 4] (w first, any norm), scales [N, 3] (standard deviations, metres),
@@ -63,7 +63,9 @@ def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opaci
     left of T_cam_world: T_cam_world <- Exp(pose_delta) @ T_cam_world. ``exposure`` [2] = (a, b):
     color <- exp(a) * color + b. ``topk`` <= 32 contributors per pixel (ids and weights).
     ``cull``: project only the Gaussians :func:`frustum_cull` keeps (the same image, ids and gradients; the
-    output's ``projected`` then covers ``index`` of them).
+    output's ``projected`` then covers ``index`` of them). ``pixels`` [H, W] bool: the pixels the caller reads;
+    the compiled backend composites only those (the same values there) and leaves the others empty, the other
+    backends render every pixel.
     """
     if means.dim() != 2 or means.shape[-1] != 3:
         raise RasterError(f"means must be [N, 3], got {tuple(means.shape)}")
@@ -105,8 +107,10 @@ def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opaci
         if be == "cpu":
             if dev.type != "cpu":
                 raise RasterError("the 'cpu' backend needs CPU tensors")
+            if pixels is not None and tuple(pixels.shape) != (H, W):
+                raise RasterError(f"pixels must be [{H}, {W}], got {tuple(pixels.shape)}")
             img, alpha, ids, w = rasterize_cpu(proj.means2d.float(), proj.conics.float(), opacities.float(),
-                                               feats.float(), proj.depths, proj.radii, bg.float(), W, H, topk)
+                                               feats.float(), proj.depths, proj.radii, bg.float(), W, H, topk, pixels)
             img, alpha, w = img.to(dt), alpha.to(dt), w.to(dt)
             ids = ids.long()
         elif be == "reference":

@@ -20,13 +20,14 @@ TILE = 16
 
 class _RasterizeCPU(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, feats, depths, radii, bg, width, height, topk):
+    def forward(ctx, means2d, conics, opacities, feats, depths, radii, bg, width, height, topk, pixel_mask):
         ext = load()
         m, cn, op, f, bgc = (t.detach().float().contiguous() for t in (means2d, conics, opacities, feats, bg))
         radii = radii.contiguous()
         ranges, ids = ext.bin_and_sort(m, cn, op, depths.detach().float().contiguous(), radii, width, height)
+        mask = torch.empty(0, dtype=torch.uint8) if pixel_mask is None else pixel_mask.to(torch.uint8).contiguous()
         out, alpha, finalT, ncon, tk_ids, tk_w = ext.rasterize_forward(m, cn, op, f, radii, bgc, ranges, ids, width,
-                                                                       height, topk)
+                                                                       height, topk, mask)
         ctx.save_for_backward(m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon)
         ctx.size = (width, height)
         ctx.mark_non_differentiable(tk_ids, tk_w)
@@ -41,12 +42,14 @@ class _RasterizeCPU(torch.autograd.Function):
         g_alpha = f.new_zeros(height, width) if g_alpha is None else g_alpha.float().contiguous()
         gm, gc, go, gf = ext.rasterize_backward(m, cn, op, f, radii, bgc, ranges, ids, finalT, ncon, g_out, g_alpha,
                                                 width, height)
-        return gm, gc, go, gf, None, None, None, None, None, None
+        return gm, gc, go, gf, None, None, None, None, None, None, None
 
 
-def rasterize_cpu(means2d, conics, opacities, feats, depths, radii, bg, width, height, topk=0):
-    """Compiled tile rasterizer. Returns (image [H, W, C], alpha [H, W], topk_ids [H, W, K], topk_w)."""
-    return _RasterizeCPU.apply(means2d, conics, opacities, feats, depths, radii, bg, width, height, topk)
+def rasterize_cpu(means2d, conics, opacities, feats, depths, radii, bg, width, height, topk=0, pixel_mask=None):
+    """Compiled tile rasterizer. Returns (image [H, W, C], alpha [H, W], topk_ids [H, W, K], topk_w).
+    ``pixel_mask`` [H, W] bool: composite only those pixels (each gets a full render's bits); the others come out
+    empty (the background, alpha 0, no contributor) and take no gradient."""
+    return _RasterizeCPU.apply(means2d, conics, opacities, feats, depths, radii, bg, width, height, topk, pixel_mask)
 
 
 def rasterize_reference(means2d, conics, opacities, feats, depths, radii, bg, width, height, topk=0,

@@ -205,7 +205,8 @@ std::vector<torch::Tensor> bin_and_sort(torch::Tensor means2d, torch::Tensor con
 std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
                                              torch::Tensor feats, torch::Tensor radii, torch::Tensor bg,
                                              torch::Tensor tile_ranges,
-                                             torch::Tensor sorted_ids, int64_t width, int64_t height, int64_t topk) {
+                                             torch::Tensor sorted_ids, int64_t width, int64_t height, int64_t topk,
+                                             torch::Tensor pixel_mask) {
   check_cpu_f32(means2d, "means2d");
   check_cpu_f32(conics, "conics");
   check_cpu_f32(opacities, "opacities");
@@ -230,6 +231,15 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
   int32_t *nc = ncon.data_ptr<int32_t>(), *tki = tk_ids.data_ptr<int32_t>();
   float* tkw = tk_w.data_ptr<float>();
   const int KS = std::max(K, 1);
+  // pixel_mask [H, W] uint8 (or empty: every pixel): only the pixels set are composited; the others start
+  // done and come out empty (alpha 0, no contributor). A pixel's result never depends on another pixel's,
+  // so the pixels set get the bits a full render gives them; a tile stops once its pixels set are done.
+  const bool masked = pixel_mask.numel() > 0;
+  if (masked)
+    TORCH_CHECK(pixel_mask.device().is_cpu() && pixel_mask.scalar_type() == torch::kUInt8 && pixel_mask.is_contiguous() &&
+                pixel_mask.dim() == 2 && pixel_mask.size(0) == height && pixel_mask.size(1) == width,
+                "pixel_mask must be a contiguous CPU uint8 [H, W] tensor (or empty)");
+  const uint8_t* pmask = masked ? pixel_mask.data_ptr<uint8_t>() : nullptr;
   const std::vector<float> pminv = power_floor(op, means2d.size(0));
   const float* pmin = pminv.data();
   const std::vector<Reach> ev = reach(cn, pmin, rad, means2d.size(0));
@@ -242,7 +252,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
     // accumulated features channel-major (acc[c * TT + k]) so that a row's update vectorises
     // (+ LANES: a row is processed in whole groups of LANES pixels, the lanes past its end masked)
     std::vector<float> Tpx(TT + LANES), acc((size_t)TT * C + LANES), lkw((size_t)TT * KS);
-    std::vector<int32_t> last(TT + LANES), lki((size_t)TT * KS), done(TT + LANES);
+    std::vector<int32_t> last(TT + LANES), lki((size_t)TT * KS), done(TT + LANES), live(TILE);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < tx * ty; ++t) {
       float pw[TILE], gs[TILE], wv[TILE];
@@ -258,6 +268,19 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
       std::fill(lkw.begin(), lkw.begin() + (size_t)npx * KS, 0.0f);
       std::fill(lki.begin(), lki.begin() + (size_t)npx * KS, -1);
       int active = npx;
+      for (int ly = 0; ly < th; ++ly) live[ly] = tw;  // pixels of the row not done yet
+      if (masked) {
+        active = 0;
+        for (int ly = 0; ly < th; ++ly) {
+          live[ly] = 0;
+          for (int lx = 0; lx < tw; ++lx) {
+            const int on = pmask[(int64_t)(by + ly) * width + bx + lx] != 0;
+            done[ly * tw + lx] = !on;
+            live[ly] += on;
+          }
+          active += live[ly];
+        }
+      }
       for (int j = s0; j < s1 && active > 0; ++j) {
         const int g = ids[j];
         const float mx = m[2 * g], my = m[2 * g + 1];
@@ -266,6 +289,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
         int lx0, lx1, ly0, ly1;
         pixel_box(mx, my, ev[g], bx, by, tw, th, lx0, lx1, ly0, ly1);
         for (int ly = ly0; ly < ly1; ++ly) {
+          if (live[ly] == 0) continue;  // every pixel of the row done: nothing would change
           const float dy = (float)(by + ly) - my;
           int sx0 = lx0, sx1 = lx1;
           row_span(ev[g], mx, dy, bx, sx0, sx1);
@@ -294,6 +318,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor means2d, torch::Tenso
             last[k] = add ? j + 1 : last[k];
           }
           active -= ended;
+          live[ly] -= ended;
           if (!taken) continue;
           for (int c = 0; c < C; ++c) {
             const float fc = fg[c];
