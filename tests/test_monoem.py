@@ -539,3 +539,38 @@ def test_refinement_makes_the_start_consistent_with_the_finished_map(tmp_path):
     assert info["refined"] == n and info["refine_failed"] == 0, info
     # measured: 1.04 cm before (the initial frames 1-2 cm off the rest), 0.03 cm after
     assert before > 0.006 and after < 0.3 * before, (before, after)
+
+
+def test_an_icp_that_slides_off_a_fitting_guess_keeps_the_guess(indoor_seq):
+    """Where tracking's ICP ends below ``min_fitness`` (it can slide along a wall, pulled by shading: the rendered
+    rooms with sensor depth), the frame keeps the guess it started from if the guess itself fits (an event records
+    it); a guess that does not fit goes on to relocalisation as before. ``_fitness_at`` is the finest level's
+    correspondence fraction where the points are: 1 for the map's own samples, near 0 a metre away."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors import make_prior
+    from slam_core.registration import PointSet
+
+    seq = BlendslamSequence(indoor_seq)
+    slide = np.eye(4)
+    slide[0, 3] = 0.3
+    for guess_fit in (0.8, 0.1):
+        cfg = MonoEMConfig(buffer_size=3, input_stride=1, map_every=1)
+        slam = MonoEMGS(cfg, seq.camera, make_prior("simulated:mapanything"))
+        slam.initialize([seq[0], seq[1], seq[2]])
+        own = PointSet(*slam.map.surface_samples(np.arange(len(slam.map))))
+        away = np.eye(4)
+        away[0, 3] = 1.0
+        assert slam._fitness_at(own) == 1.0 and slam._fitness_at(own.transformed(away)) < 0.1
+        slam.step(seq[3])
+        guesses = []
+        slam._fine_icp = lambda src, S: (guesses.append(S.copy()), (slide, 0.05))[1]  # slid 30 cm, lost its matches
+        slam._fitness_at = lambda src: guess_fit
+        r = slam.step(seq[4])
+        events = [e for e in slam.events if e["event"] == "icp-diverged"]
+        if guess_fit >= cfg.min_fitness:
+            assert r.status == "tracked" and r.fitness == guess_fit and len(events) == 1
+            assert events[0] == {"frame": seq[4].index, "event": "icp-diverged", "fitness": 0.05, "guess_fitness": 0.8}
+            np.testing.assert_allclose(r.T_world_cam[:3, 3], guesses[0][:3, 3], atol=1e-9)  # the guess, not slid
+        else:
+            assert not events and r.status in ("relocalized", "lost")

@@ -229,7 +229,14 @@ class MonoEMGS:
         world = obs_c.transformed(S_w_c)
         # fine: coloured ICP of the current points against the local submap
         status = FrameStatus.TRACKED
-        D, fitness = self._fine_icp(PointSet(world.pts, world.normals, world.colors), S_w_c)
+        src_w = PointSet(world.pts, world.normals, world.colors)
+        D, fitness = self._fine_icp(src_w, S_w_c)
+        if fitness < cfg.min_fitness:  # did the ICP leave a guess that fitted? (it can slide off a wall: keep the guess)
+            f_guess = self._fitness_at(src_w)
+            if f_guess >= cfg.min_fitness:
+                self.events.append({"frame": frame.index, "event": "icp-diverged", "fitness": float(fitness),
+                                    "guess_fitness": float(f_guess)})
+                D, fitness = np.eye(4), f_guess
         if fitness < cfg.min_fitness:  # relocalise against the whole map
             big = _map_samples(self.map, self.map.means.min(0).values.numpy() - 1, self.map.means.max(0).values.numpy() + 1)
             try:
@@ -280,8 +287,7 @@ class MonoEMGS:
         grid search / Open3D's KD-tree: the same objective and steps), "projective" by projecting into the samples
         binned in the frame's camera."""
         cfg = self.cfg
-        lo, hi = bounds(src.points)
-        target = _map_samples(self.map, lo - cfg.submap_margin, hi + cfg.submap_margin)
+        target = self._submap(src)
         if len(target) < 50:
             return np.eye(4), 0.0
         try:
@@ -294,6 +300,24 @@ class MonoEMGS:
         except RegistrationError:
             return np.eye(4), 0.0
         return r.T_target_source, r.fitness
+
+    def _submap(self, src: PointSet) -> PointSet:
+        """The local submap of a frame's points (placed in the world): the Gaussians whose means lie in the points'
+        bounding box + ``submap_margin``, as surface samples."""
+        lo, hi = bounds(src.points)
+        return _map_samples(self.map, lo - self.cfg.submap_margin, hi + self.cfg.submap_margin)
+
+    def _fitness_at(self, src: PointSet) -> float:
+        """The fitness of the frame's points where they are placed, against the local submap at tracking's finest
+        level (the compiled ICP with no step: the correspondences within 1.5 voxels of the pose as it is); 0 where
+        the submap is too small or nothing corresponds."""
+        target = self._submap(src)
+        if len(target) < 50:
+            return 0.0
+        try:
+            return colored_icp(src, target, voxels=self.cfg.icp_voxels[-1:], iterations=(0,), backend="native").fitness
+        except RegistrationError:
+            return 0.0
 
     def _naive(self, frame, pc) -> FrameResult:
         T, _ = sim3_to_rigid(pc.T_anchor_cam if pc.T_anchor_cam is not None else self._const_velocity())
