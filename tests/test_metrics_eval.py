@@ -103,6 +103,35 @@ def test_training_loss_is_the_upstream_one():
     assert S3POConfig().lambda_dssim == 0.2
 
 
+def test_ssim_loss_grouped_convolution_is_the_per_channel_one_to_the_bit():
+    """ssim_map blurs the channels as one depthwise convolution: its value and its gradient equal, bit for bit,
+    those of the channels as a batch through one 1-channel kernel (the 3DGS layout, ~20x slower backward)."""
+    import torch
+    import torch.nn.functional as F
+
+    from slam_core.s3po.losses import _gauss_window, ssim_map
+
+    def per_channel(img, ref):
+        x, y = img.permute(2, 0, 1)[:, None], ref.permute(2, 0, 1)[:, None]
+        w = _gauss_window()
+        f = lambda a: F.conv2d(a, w, padding=5)  # noqa: E731
+        mx, my = f(x), f(y)
+        sxx, syy, sxy = f(x * x) - mx * mx, f(y * y) - my * my, f(x * y) - mx * my
+        c1, c2 = 0.01**2, 0.03**2
+        return ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
+
+    torch.manual_seed(2)
+    ref = torch.rand(40, 56, 3)
+    grads = []
+    for fn in (ssim_map, per_channel):
+        img = (ref + 0.1 * torch.randn(40, 56, 3, generator=torch.Generator().manual_seed(3))).requires_grad_()
+        s = fn(img, ref)
+        assert s.shape == (3, 1, 40, 56)
+        (s * torch.linspace(0, 1, s.numel()).reshape(s.shape)).sum().backward()
+        grads.append((s.detach(), img.grad))
+    assert torch.equal(grads[0][0], grads[1][0]) and torch.equal(grads[0][1], grads[1][1])
+
+
 def test_semantic_metrics():
     gt = np.array([1, 1, 1, 2, 2, 3, 0])
     pred = np.array([1, 1, 2, 2, 2, 1, 5])

@@ -17,10 +17,13 @@ def ssim_map(img: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     """SSIM of [H, W, 3] images in [0, 1], per pixel and channel, as the 3DGS / MonoGS training loss computes
     it: 11x11 Gaussian window, sigma 1.5, zero padding (their conv2d's padding=5), K1 0.01, K2 0.03. The same
     formula as the evaluation's `slam_core.metrics.geometry.ssim` (tested against each other)."""
-    x = img.permute(2, 0, 1)[:, None]
-    y = ref.permute(2, 0, 1)[:, None]
-    w = _gauss_window().to(img.dtype)
-    f = lambda a: F.conv2d(a, w, padding=5)  # noqa: E731
+    x = img.permute(2, 0, 1)[None]
+    y = ref.permute(2, 0, 1)[None]
+    C = x.shape[1]
+    w = _gauss_window().to(img.dtype).expand(C, 1, 11, 11).contiguous()
+    # the channels as one depthwise (grouped) convolution: per channel the same bits, forward and backward, as
+    # the [C, 1, H, W] batch through one 1-channel kernel, whose backward is ~20x slower on CPU
+    f = lambda a: F.conv2d(a, w, padding=5, groups=C).transpose(0, 1)  # noqa: E731  [C, 1, H, W]
     mx, my = f(x), f(y)
     sxx, syy, sxy = f(x * x) - mx * mx, f(y * y) - my * my, f(x * y) - mx * my
     c1, c2 = 0.01**2, 0.03**2
