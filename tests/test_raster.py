@@ -167,6 +167,16 @@ def test_bad_input():
     bad[3, 1] = float("nan")
     with pytest.raises(RasterError, match="NaN"):
         render(bad, q, s, o, c, CAM, torch.eye(4))
+    for field, value in ((0, float("inf")), (4, float("-inf"))):  # an infinity is caught too, in any field
+        args = [t.clone() for t in (m, q, s, o, c)]
+        args[field].view(-1)[2] = value
+        with pytest.raises(RasterError, match="NaN or infinite"):
+            render(*args, CAM, torch.eye(4))
+    huge = m.clone()
+    huge[:, 0] = 3e38  # finite values whose sum overflows: not an error (the check's fast path falls back)
+    assert render(huge, q, s, o, c, CAM, torch.eye(4)).color.shape == (45, 70, 3)
+    with pytest.raises(RasterError, match="negative scale"):
+        render(m, q, -s, o, c, CAM, torch.eye(4))
     with pytest.raises(RasterError, match="quaternion"):
         render(m, torch.zeros_like(q), s, o, c, CAM, torch.eye(4))
     with pytest.raises(RasterError, match="shape"):

@@ -37,13 +37,15 @@ def check_gaussians(means, quats, scales, opacities, colors) -> None:
     for name, (t, shape) in shapes.items():
         if t.dim() != len(shape) or any(s is not None and a != s for a, s in zip(t.shape, shape)):
             raise RasterError(f"{name} has shape {tuple(t.shape)}, expected {tuple(s if s else 'C' for s in shape)}")
+        if t.numel() and bool(torch.isfinite(t.detach().sum())):
+            continue  # a NaN or an infinity would make the sum NaN or infinite (one pass instead of three)
         bad = ~torch.isfinite(t.detach())
         if bool(bad.any()):
             rows = int(bad.reshape(n, -1).any(-1).sum()) if n else 0
             raise RasterError(f"{name}: {rows} Gaussian(s) with NaN or infinite values")
     if n and bool((torch.linalg.norm(quats.detach(), dim=-1) < 1e-12).any()):
         raise RasterError("quats: zero-length rotation quaternion")
-    if n and bool((scales.detach() < 0).any()):
+    if n and float(scales.detach().min()) < 0:  # finite by now: the min is below 0 iff some scale is
         raise RasterError("scales: negative scale")
 
 
