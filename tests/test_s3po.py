@@ -150,6 +150,30 @@ def test_densify_clones_small_and_splits_large_hot_gaussians():
     assert float(s.max()) == pytest.approx(1.0 / 1.6, rel=1e-5)
 
 
+def test_bounded_scales_stay_within_their_bound_through_steps_and_edits():
+    """add(max_scale=...) bounds a Gaussian's scales after every step (how sky Gaussians are kept within the view
+    they came from, ``sky_scale_cap``); unbounded rows move freely; the bounds follow removal and splitting."""
+    tg = TrainableGaussians({"means": 0.0, "scales": 0.5, "rotations": 0.0, "opacities": 0.0, "colors": 0.0})
+    tg.add(np.zeros((2, 3)), np.full(2, 0.1), np.full((2, 3), 0.5), 0.5, kf=0)
+    tg.add(np.ones((2, 3)), np.full(2, 0.1), np.full((2, 3), 0.5), 0.5, kf=1, far=np.ones(2, bool),
+           max_scale=np.array([0.2, 0.3]))
+    assert tg.bounded and torch.isinf(tg.max_log_scale[:2]).all()
+    for _ in range(5):  # every scale pushed to grow (lr 0.5 in log space: x1.65 a step)
+        (-tg.scales.sum()).backward()
+        tg.step()
+    s = tg.scales.detach().max(-1).values
+    assert float(s[0]) > 1.0 and float(s[1]) > 1.0  # unbounded
+    np.testing.assert_allclose(s[2:].numpy(), [0.2, 0.3], rtol=1e-5)
+    tg.remove(torch.tensor([True, False, True, False]))
+    np.testing.assert_allclose(tg.max_log_scale.exp().numpy(), [np.inf, 0.3], rtol=1e-5)
+    tg.grad_accum[:] = 1.0
+    tg.grad_count[:] = 1
+    tg.densify_and_prune(0.5, extent=1.0, min_opacity=0.005)  # both big and hot: split
+    assert len(tg) == 4  # each parent's two children (parents removed), in the order [a, b, a, b]
+    np.testing.assert_allclose(tg.max_log_scale.exp().numpy(), [np.inf, 0.3, np.inf, 0.3], rtol=1e-5)
+    assert not TrainableGaussians({k: 0.0 for k in ("means", "scales", "rotations", "opacities", "colors")}).bounded
+
+
 def test_config_rejects_unknown_parts():
     from slam_core.slam.config import ConfigError
 

@@ -104,6 +104,9 @@ class S3POConfig(SLAMConfig):
     render_background: tuple = (0.0, 0.0, 0.0)
     solid_alpha: float = 0.9          # rendered depth counts where the opacity exceeds this (alignment, PnP, replacement)
     min_conf: float = 0.3
+    sky_scale_cap: float = 0.05       # a sky Gaussian's scales stay <= this x the depth it was lifted at (as they start:
+    #                                   ~29 px 3-sigma radius there at 320x240, 80 degrees); 0: unbounded, where sky
+    #                                   Gaussians grew past the camera and were 60% of a late render's tile pairs
     point_stride: int = 1
 
     POSITIVE: ClassVar[tuple] = ("point_stride", "init_downsample", "init_iters", "init_densify_every", "point_size",
@@ -113,7 +116,8 @@ class S3POConfig(SLAMConfig):
                                  "new_replaced_downsample", "map_views", "pose_window", "densify_every",
                                  "track_scale", "map_scale")
     UNIT: ClassVar[tuple] = ("min_conf", "init_opacity", "w_rgb", "match_min_conf", "kf_overlap", "kf_cutoff",
-                             "min_correct_frac", "prune_min_opacity", "solid_alpha", "track_scale", "map_scale")
+                             "min_correct_frac", "prune_min_opacity", "solid_alpha", "track_scale", "map_scale",
+                             "sky_scale_cap")
 
     def __post_init__(self):
         from slam_core.slam.config import ConfigError

@@ -57,12 +57,15 @@ class TrainableGaussians:
         self.kf_birth = torch.zeros(0, dtype=torch.int64)
         self.n_obs = torch.zeros(0, dtype=torch.int64)     # keyframes that saw the Gaussian
         self.far = torch.zeros(0, dtype=torch.bool)       # sky / background Gaussians (no geometry)
+        self.max_log_scale = torch.zeros(0)               # bound of each raw (log) scale after a step; inf: none
         self.grad_accum = torch.zeros(0)
         self.grad_count = torch.zeros(0)
         self.uid = torch.zeros(0, dtype=torch.int64)      # stable identity across edits (covisibility)
         self._next_uid = 0
+        # fused: one pass over each parameter and its moments (the same update as the per-op loop, rounded
+        # differently; ~10x faster on CPU, where a 200k-Gaussian map's step took ~20 ms a mapping iteration)
         self.opt = torch.optim.Adam([{"params": [self.raw[k]], "lr": self.lrs[k], "name": k} for k in _PARAMS],
-                                    eps=1e-15)
+                                    eps=1e-15, fused=True)
 
     def __len__(self):
         return int(self.raw["means"].shape[0])
@@ -103,7 +106,8 @@ class TrainableGaussians:
             group["params"][0] = param
             self.raw[k] = param
 
-    def add(self, means, scales, colors, opacity: float, kf: int, far=None, rotations=None):
+    def add(self, means, scales, colors, opacity: float, kf: int, far=None, rotations=None, max_scale=None):
+        """Append Gaussians; ``max_scale`` [n] (or None: unbounded): the largest scale each may grow to."""
         means = torch.as_tensor(means, dtype=torch.float32).reshape(-1, 3)
         n = len(means)
         if n == 0:
@@ -117,6 +121,9 @@ class TrainableGaussians:
         self.kf_birth = torch.cat([self.kf_birth, torch.full((n,), int(kf), dtype=torch.int64)])
         self.n_obs = torch.cat([self.n_obs, torch.zeros(n, dtype=torch.int64)])
         self.far = torch.cat([self.far, torch.zeros(n, dtype=torch.bool) if far is None else torch.as_tensor(far).bool()])
+        cap = torch.full((n,), float("inf")) if max_scale is None else torch.as_tensor(
+            max_scale, dtype=torch.float32).reshape(n).clamp(min=1e-6).log()
+        self.max_log_scale = torch.cat([self.max_log_scale, cap])
         self.grad_accum = torch.cat([self.grad_accum, torch.zeros(n)])
         self.grad_count = torch.cat([self.grad_count, torch.zeros(n)])
         self.uid = torch.cat([self.uid, self._new_uids(n)])
@@ -137,7 +144,7 @@ class TrainableGaussians:
         """Append copies of rows ``idx`` (with some raw parameters overridden)."""
         fresh = {k: (overrides or {}).get(k, self.raw[k].detach()[idx]) for k in _PARAMS}
         self._replace({k: torch.cat([self.raw[k].detach(), fresh[k]]) for k in _PARAMS}, None, len(idx))
-        for name in ("kf_birth", "n_obs", "far"):
+        for name in ("kf_birth", "n_obs", "far", "max_log_scale"):
             t = getattr(self, name)
             setattr(self, name, torch.cat([t, t[idx]]))
         self.grad_accum = torch.cat([self.grad_accum, torch.zeros(len(idx))])
@@ -150,7 +157,7 @@ class TrainableGaussians:
             return 0
         keep = ~mask
         self._replace({k: self.raw[k].detach()[keep] for k in _PARAMS}, keep, 0)
-        for name in ("kf_birth", "n_obs", "far", "grad_accum", "grad_count", "uid"):
+        for name in ("kf_birth", "n_obs", "far", "max_log_scale", "grad_accum", "grad_count", "uid"):
             setattr(self, name, getattr(self, name)[keep])
         return int(mask.sum())
 
@@ -160,6 +167,13 @@ class TrainableGaussians:
         self.opt.zero_grad(set_to_none=True)
         with torch.no_grad():
             self.raw["colors"].clamp_(0, 1)
+            if self.bounded:
+                torch.minimum(self.raw["scales"], self.max_log_scale[:, None], out=self.raw["scales"])
+
+    @property
+    def bounded(self) -> bool:
+        """Whether any Gaussian's scale is bounded (``add(max_scale=...)``)."""
+        return bool(torch.isfinite(self.max_log_scale).any())
 
     def restart_optimizer(self):
         """Forget Adam's moments (a new optimisation phase): its first step then moves each raw parameter by

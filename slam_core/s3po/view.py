@@ -144,8 +144,11 @@ class MapView:
         uv = np.stack([u, v], 1).astype(np.float64)
         P = transform_points(T_world_cam, self.ctx.camera.unproject(uv, depth[v, u].astype(np.float64)))
         s = np.minimum(knn_scales(P, cfg.point_size), 0.05 * depth[v, u])
+        cap = None
+        if far is not None and cfg.sky_scale_cap > 0:  # a sky Gaussian stays within its share of the view it came from
+            cap = np.where(far[v, u], cfg.sky_scale_cap * depth[v, u], np.inf)
         self.model.add(P, s, frame.rgb[v, u].astype(np.float32) / 255.0, cfg.init_opacity, kf,
-                       far=None if far is None else far[v, u])
+                       far=None if far is None else far[v, u], max_scale=cap)
         return len(u)
 
     def densify(self) -> None:
