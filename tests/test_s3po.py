@@ -251,6 +251,28 @@ def test_tracking_failure_falls_back_to_constant_velocity(drive_tiny):
     np.testing.assert_allclose(rs[0].T_world_cam, seq[0].T_world_cam, atol=1e-9)
 
 
+@pytest.mark.parametrize("baseline", ["", "naive"])
+def test_tracking_moves_the_pose_and_leaves_the_maps_gradients_alone(drive_tiny, baseline):
+    """Photometric tracking differentiates only the pose and the exposure: the map's parameters get no gradient
+    (a frame's tracking gradients once piled up in .grad and went into the next mapping step)."""
+    from slam_core.data import open_sequence
+    from slam_core.priors import make_prior
+    from slam_core.s3po.pipeline import S3POGS
+
+    seq = open_sequence(drive_tiny)
+    cfg = S3POConfig(init_iters=10, map_iters=2, map_iters_full=2, color_refine_iters=0, baseline=baseline)
+    slam = S3POGS(cfg, seq.camera, make_prior("simulated:mast3r"))
+    slam.run_first(seq[0])
+    assert all(p.grad is None for p in slam.model.raw.values())  # the initial mapping's steps clear theirs
+    T0 = slam.results[-1].T_world_cam
+    from slam_core.s3po.view import rgb_tensor
+
+    rgb, mask = rgb_tensor(seq[1], slam.view.track_size)
+    T, expo, rs = slam.tracker.refine(T0, 3, rgb, mask, torch.ones_like(mask))
+    assert rs["refine_iters"] >= 1 and not np.allclose(T, T0)  # the pose moved
+    assert all(p.grad is None for p in slam.model.raw.values())
+
+
 @pytest.mark.parametrize("over", [{}, {"align_reference": "keyframe"}, {"align_reference": "frame"},
                                   {"lift_depth": "render"}])
 def test_alignment_references_and_lifting_depths_track(drive_tiny, over):

@@ -81,11 +81,14 @@ class TrainableGaussians:
     opacities = property(lambda self: self.value("opacities"))
     colors = property(lambda self: self.value("colors"))
 
-    def render(self, camera, T_world_cam, subset: torch.Tensor | None = None, **kw):
-        """Render the map (or the Gaussians in the bool mask ``subset``; topk ids then index the subset)."""
+    def render(self, camera, T_world_cam, subset: torch.Tensor | None = None, detach: bool = False, **kw):
+        """Render the map (or the Gaussians in the bool mask ``subset``; topk ids then index the subset).
+        ``detach``: the parameters as constants (gradients reach only the pose and the exposure)."""
         from slam_core.raster import render
 
         raw = self.raw if subset is None else {k: v[subset] for k, v in self.raw.items()}
+        if detach:
+            raw = {k: v.detach() for k, v in raw.items()}
         return render(*(self.value(k, raw) for k in ("means", "rotations", "scales", "opacities", "colors")),
                       camera, T_world_cam, **kw)
 

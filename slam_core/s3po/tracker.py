@@ -40,7 +40,8 @@ class Tracker:
         mask = (rgb_mask & edge).float()
         losses = []
         for _ in range(iters):
-            out = self.view.render(T, grad=True, pose_delta=delta * lr_vec, exposure=expo, camera=self.view.cam_track)
+            out = self.view.render(T, grad=True, pose_delta=delta * lr_vec, exposure=expo, camera=self.view.cam_track,
+                                   map_grad=False)
             loss = (out.alpha.detach()[..., None] * (out.color - rgb).abs() * mask[..., None]).sum() / mask.sum().clamp(min=1)
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -106,11 +106,13 @@ class MapView:
         self.track_size = (self.cam_track.width, self.cam_track.height)
         self.extent = 1.0
 
-    def render(self, T_world_cam, grad=False, topk=0, pose_delta=None, exposure=None, camera=None):
+    def render(self, T_world_cam, grad=False, topk=0, pose_delta=None, exposure=None, camera=None, map_grad=True):
+        """``grad``: differentiable; ``map_grad=False``: to the pose delta and the exposure only (tracking: the
+        map's gradients must not pile up into the next mapping step, and are not computed)."""
         T = torch.from_numpy(np.asarray(T_world_cam)).float()
         with torch.set_grad_enabled(grad):
             return self.model.render(camera or self.ctx.camera, T, pose_delta=pose_delta, exposure=exposure,
-                                     background=self.bg, topk=topk)
+                                     background=self.bg, topk=topk, detach=not map_grad)
 
     def geometry(self, T_world_cam, topk: int = 4, camera=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The map's surface seen from a pose, without the sky Gaussians (they would bleed their depth
