@@ -105,8 +105,8 @@ class S3POConfig(SLAMConfig):
     solid_alpha: float = 0.9          # rendered depth counts where the opacity exceeds this (alignment, PnP, replacement)
     min_conf: float = 0.3
     sky_scale_cap: float = 0.05       # a sky Gaussian's scales stay <= this x the depth it was lifted at (as they start:
-    #                                   ~29 px 3-sigma radius there at 320x240, 80 degrees); 0: unbounded, where sky
-    #                                   Gaussians grew past the camera and were 60% of a late render's tile pairs
+    #                                   ~29 px 3-sigma radius there at 320x240, 80 degrees); 0: unbounded. It does not
+    #                                   bound one the camera later comes close to (docs/benchmarks.md, "outdoor")
     point_stride: int = 1
 
     POSITIVE: ClassVar[tuple] = ("point_stride", "init_downsample", "init_iters", "init_densify_every", "point_size",
