@@ -63,7 +63,7 @@ class TrainableGaussians:
         self.uid = torch.zeros(0, dtype=torch.int64)      # stable identity across edits (covisibility)
         self._next_uid = 0
         # fused: one pass over each parameter and its moments (the same update as the per-op loop, rounded
-        # differently; ~10x faster on CPU, where a 200k-Gaussian map's step took ~20 ms a mapping iteration)
+        # differently): 1.4-1.7 ms a step of a 208k-Gaussian map on CPU against 5.7-10.7 (1 or 2 threads)
         self.opt = torch.optim.Adam([{"params": [self.raw[k]], "lr": self.lrs[k], "name": k} for k in _PARAMS],
                                     eps=1e-15, fused=True)
 
