@@ -273,6 +273,34 @@ def test_tracking_moves_the_pose_and_leaves_the_maps_gradients_alone(drive_tiny,
     assert all(p.grad is None for p in slam.model.raw.values())
 
 
+@pytest.mark.parametrize("baseline", ["", "naive"])
+def test_window_mapping_moves_keyframe_poses_only_where_asked(drive_tiny, baseline):
+    """S3PO-GS' window mapping leaves the keyframes' poses as tracking gave them (pose_window=0: optimising them
+    put a pitch drift into every drive); the naive baseline, as MonoGS, optimises the newest ones but never
+    the first keyframe (it fixes the world frame); pose_window > 0 does the same for S3PO-GS."""
+    from slam_core.data import open_sequence
+    from slam_core.priors import make_prior
+    from slam_core.s3po.pipeline import S3POGS
+
+    seq = open_sequence(drive_tiny)
+    for over in ({}, {"pose_window": 3}):
+        cfg = S3POConfig(init_iters=10, map_iters=2, map_iters_full=2, color_refine_iters=0, kf_min_translation=0.01,
+                         kf_translation=0.02, pnp_min_inliers=6, baseline=baseline, **over)
+        slam = S3POGS(cfg, seq.camera, make_prior("simulated:mast3r"))
+        slam.run_first(seq[0])
+        for i in range(1, len(seq)):
+            slam.step(seq[i])
+            if len(slam.kfs) >= 3:
+                break
+        assert len(slam.kfs) >= 3
+        before = [kf.T_world_cam.copy() for kf in slam.kfs.keyframes]
+        slam.mapper.window_mapping(4)
+        moved = [not np.array_equal(kf.T_world_cam, T) for kf, T in zip(slam.kfs.keyframes, before)]
+        assert not moved[0]
+        optimised = baseline == "naive" or over
+        assert any(moved) == bool(optimised), (baseline, over, moved)
+
+
 @pytest.mark.parametrize("over", [{}, {"align_reference": "keyframe"}, {"align_reference": "frame"},
                                   {"lift_depth": "render"}])
 def test_alignment_references_and_lifting_depths_track(drive_tiny, over):

@@ -80,7 +80,10 @@ class S3POConfig(SLAMConfig):
     map_iters: int = 10               # per new keyframe (upstream: 10)
     map_iters_full: int = 60          # when the window first fills (upstream: 300)
     map_views: int = 2                # views per iteration: the newest keyframe + random window / past ones (upstream: all + 2)
-    pose_window: int = 3              # the newest keyframes whose poses mapping optimises (lr x 0.5)
+    pose_window: int = 0              # the newest keyframes whose poses window mapping optimises (lr x 0.5; upstream: the
+    #                                   window's). 0: none; with 3, the poses took a pitch drift of ~0.05 deg a frame on
+    #                                   every drive, clean prior too, that tracking alone does not have (docs/s3po.md)
+    naive_pose_window: int = 3        # the naive baseline's: MonoGS' window mapping optimises the keyframes' poses
     w_iso: float = 10.0
     lr_means: float = 0.00016         # x the first frame's median depth (3DGS; 10x more let the photometric loss push
     #                                   Gaussians back along the rays, ~1.5% per keyframe, and scale alignment locked it in)
@@ -113,7 +116,7 @@ class S3POConfig(SLAMConfig):
                                  "pnp_iterations", "pnp_reproj_px", "pnp_min_inliers", "refine_lr_rot",
                                  "refine_lr_trans", "refine_lr_exposure", "max_refine_step", "kf_translation",
                                  "window_size", "patch", "align_iters", "align_tol", "new_downsample",
-                                 "new_replaced_downsample", "map_views", "pose_window", "densify_every",
+                                 "new_replaced_downsample", "map_views", "densify_every",
                                  "track_scale", "map_scale")
     UNIT: ClassVar[tuple] = ("min_conf", "init_opacity", "w_rgb", "match_min_conf", "kf_overlap", "kf_cutoff",
                              "min_correct_frac", "prune_min_opacity", "solid_alpha", "track_scale", "map_scale",

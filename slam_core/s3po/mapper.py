@@ -185,7 +185,8 @@ class Mapper:
         cfg, ctx, kfs = self.ctx.cfg, self.ctx, self.kfs
         t0 = time.perf_counter()
         win = list(kfs.window)
-        pose_kfs = [p for p in win[:cfg.pose_window] if p != 0]
+        n_poses = cfg.naive_pose_window if cfg.baseline == "naive" else cfg.pose_window
+        pose_kfs = [p for p in win[:n_poses] if p != 0]
         deltas = {p: torch.zeros(6, requires_grad=True) for p in pose_kfs}
         for p in win:
             kfs.keyframes[p].exposure = kfs.keyframes[p].exposure.detach().requires_grad_(True)
