@@ -283,7 +283,7 @@ def test_window_mapping_moves_keyframe_poses_only_where_asked(drive_tiny, baseli
     from slam_core.s3po.pipeline import S3POGS
 
     seq = open_sequence(drive_tiny)
-    for over in ({}, {"pose_window": 3}):
+    for over in ({}, {"pose_window": 3}) if not baseline else ({},):  # naive reads naive_pose_window only
         cfg = S3POConfig(init_iters=10, map_iters=2, map_iters_full=2, color_refine_iters=0, kf_min_translation=0.01,
                          kf_translation=0.02, pnp_min_inliers=6, baseline=baseline, **over)
         slam = S3POGS(cfg, seq.camera, make_prior("simulated:mast3r"))
