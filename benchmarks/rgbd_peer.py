@@ -67,7 +67,12 @@ def main():
     ap.add_argument("--fine-icp", default="native,open3d",
                     help="tracking's coloured ICP variants (comma-separated) run with the scale held; the first also "
                          "with the scale estimated")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a MonoEM-GS option for every variant (e.g. motion_guess=photometric)")
     a = ap.parse_args()
+    from blendslam.cli import _parse_sets
+
+    sets = _parse_sets(a.set)
     icps = [v.strip() for v in a.fine_icp.split(",") if v.strip()]
     seq = open_sequence(a.data)
     T_gt, t_gt = seq.groundtruth_poses(), seq.timestamps()
@@ -89,7 +94,8 @@ def main():
     # the default with a sensor (auto = hold) per ICP variant, and per-frame Sim(3) scale as before
     for scale, icp in [("hold", v) for v in icps] + [("estimate", icps[0])]:
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = MonoEMConfig(prior="sensor", features="none", input_stride=1, scale=scale, fine_icp=icp)
+            cfg = MonoEMConfig(**{"prior": "sensor", "features": "none", "input_stride": 1, "scale": scale,
+                                  "fine_icp": icp, **sets})
             t0 = time.perf_counter()
             res = run_monoem(a.data, Path(tmp) / "run", cfg, progress=False, evaluate=False)
             spf = (time.perf_counter() - t0) / len(seq)
@@ -109,7 +115,7 @@ def main():
         print(f"{label:<56}{o['ate_m']:>10.4f}{o['s_per_frame']:>10.3f}{o['scale']:>10.4f}{drift:>8}")
     h, e = ours[icps[0]], ours["estimate"]
     print(json.dumps({"open3d_ate_m": round(m_o3d.ate_rmse_m, 5), "open3d_s_per_frame": round(spf_o3d, 3),
-                      "monoem_fine_icp": icps[0], "monoem_ate_m": round(h["ate_m"], 5),
+                      "monoem_fine_icp": icps[0], "monoem_set": sets, "monoem_ate_m": round(h["ate_m"], 5),
                       "monoem_s_per_frame": round(h["s_per_frame"], 3), "monoem_lost": h["lost"],
                       "monoem_scale_drift": h["scale_drift"],
                       "monoem_by_fine_icp": {v: {"ate_m": round(ours[v]["ate_m"], 5),

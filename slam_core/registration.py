@@ -470,3 +470,100 @@ def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04
     if fitness is None:
         raise RegistrationError("too few points left after voxel downsampling for coloured ICP")
     return RegistrationResult(T, fitness, rmse)
+
+
+def _gray(rgb: np.ndarray) -> np.ndarray:
+    """[H, W] float32 intensity in [0, 1] of an RGB image (uint8 or float in [0, 1]), Open3D's weights."""
+    c = np.asarray(rgb)
+    c = c[..., :3].astype(np.float32) / (255.0 if c.dtype == np.uint8 else 1.0)
+    return c @ np.array([0.2990, 0.5870, 0.1140], np.float32)
+
+
+def photometric_residual(rgb_src: np.ndarray, depth_src: np.ndarray, rgb_tgt: np.ndarray, camera: PinholeCamera,
+                         T_target_source: np.ndarray, stride: int = 4, clip: float = 0.1) -> float:
+    """How well ``T_target_source`` explains the target image from the source image and depth: the source's
+    pixels (every ``stride``-th, with depth > 0) lifted, moved into the target camera, projected and compared in
+    intensity (bilinear); the mean of |difference| clipped at ``clip``, a pixel that leaves the target image or
+    lands behind it counting ``clip``. Lower is better; ``clip`` where nothing is valid."""
+    import cv2
+
+    h, w = depth_src.shape
+    v, u = np.mgrid[stride // 2:h:stride, stride // 2:w:stride]
+    z = depth_src[v, u].astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
+    if not ok.any():
+        return clip
+    u, v, z = u[ok], v[ok], z[ok]
+    X = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1)
+    Y = transform_points(T_target_source, X)
+    zt = Y[:, 2]
+    front = zt > 1e-6
+    ut = np.where(front, camera.fx * Y[:, 0] / np.where(front, zt, 1) + camera.cx, -1e9)
+    vt = np.where(front, camera.fy * Y[:, 1] / np.where(front, zt, 1) + camera.cy, -1e9)
+    inside = front & (ut >= 0) & (ut <= w - 1) & (vt >= 0) & (vt <= h - 1)
+    g_src, g_tgt = _gray(rgb_src), _gray(rgb_tgt)
+    r = np.full(len(z), clip, np.float64)
+    if inside.any():
+        mu = np.float32(ut[inside]).reshape(-1, 1)
+        mv = np.float32(vt[inside]).reshape(-1, 1)
+        it = cv2.remap(g_tgt, mu, mv, cv2.INTER_LINEAR).ravel()
+        r[inside] = np.minimum(np.abs(it - g_src[v[inside], u[inside]]), clip)
+    return float(r.mean())
+
+
+def rgbd_odometry(rgb_src: np.ndarray, depth_src: np.ndarray, rgb_tgt: np.ndarray, depth_tgt: np.ndarray,
+                  camera: PinholeCamera, init: np.ndarray | None = None, iterations=(20, 10, 5),
+                  max_depth_diff: float = 0.07, max_depth: float = 10.0, max_width: int = 0) -> np.ndarray | None:
+    """Direct photometric frame-to-frame motion (Open3D's ``compute_rgbd_odometry`` with the colour term of
+    Steinbruecker et al. 2011: intensity differences only, so a single plane - where every geometric term is
+    blind to three degrees of freedom - still fixes the motion wherever it has texture): ``T_target_source``,
+    or None where Open3D reports failure. ``max_width`` > 0: the images halved (area average; depth by its
+    top-left sample of each 2 x 2 block, so no depth is invented at edges) until at most that wide, the
+    intrinsics with them. Run on one Open3D thread (its reductions are then in a fixed order)."""
+    import cv2
+    import open3d as o3d
+
+    odo = o3d.pipelines.odometry
+    fx, fy, cx, cy, w, h = camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height
+    while max_width and w > max_width and w % 2 == 0 and h % 2 == 0:
+        rgb_src, rgb_tgt = (cv2.resize(np.asarray(c), (w // 2, h // 2), interpolation=cv2.INTER_AREA) for c in (rgb_src, rgb_tgt))
+        depth_src, depth_tgt = depth_src[::2, ::2], depth_tgt[::2, ::2]
+        fx, fy, cx, cy, w, h = fx / 2, fy / 2, (cx + 0.5) / 2 - 0.5, (cy + 0.5) / 2 - 0.5, w // 2, h // 2
+    K = o3d.camera.PinholeCameraIntrinsic(w, h, fx, fy, cx, cy)
+
+    def image(rgb, depth):
+        c = np.asarray(rgb)
+        c = c[..., :3] if c.dtype == np.uint8 else (np.clip(c[..., :3], 0, 1) * 255).astype(np.uint8)
+        d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+        return o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(c)), o3d.geometry.Image(np.ascontiguousarray(d)),
+            depth_scale=1.0, depth_trunc=max_depth, convert_rgb_to_intensity=True)
+
+    opt = odo.OdometryOption(o3d.utility.IntVector(list(iterations)), max_depth_diff, 0.0, max_depth)
+    prev = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        ok, T, _ = odo.compute_rgbd_odometry(image(rgb_src, depth_src), image(rgb_tgt, depth_tgt), K,
+                                             np.eye(4) if init is None else np.asarray(init, np.float64),
+                                             odo.RGBDOdometryJacobianFromColorTerm(), opt)
+    finally:
+        o3d.utility.set_max_threads(prev)
+    return np.asarray(T, np.float64).copy() if ok else None
+
+
+def partial_correction(D: np.ndarray, centre: np.ndarray, alpha: float) -> np.ndarray:
+    """A fraction ``alpha`` of the rigid correction ``D``: its rotation vector and its translation (written about
+    ``centre``, where the correction applies) scaled by ``alpha``; 0 = none, 1 = ``D``."""
+    from scipy.spatial.transform import Rotation
+
+    if alpha >= 1:
+        return D
+    out = np.eye(4)
+    if alpha <= 0:
+        return out
+    c = np.asarray(centre, np.float64)
+    R = Rotation.from_rotvec(alpha * Rotation.from_matrix(D[:3, :3]).as_rotvec()).as_matrix()
+    v = alpha * (D[:3, :3] @ c + D[:3, 3] - c)
+    out[:3, :3] = R
+    out[:3, 3] = v + c - R @ c
+    return out

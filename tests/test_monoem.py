@@ -574,3 +574,39 @@ def test_an_icp_that_slides_off_a_fitting_guess_keeps_the_guess(indoor_seq):
             np.testing.assert_allclose(r.T_world_cam[:3, 3], guesses[0][:3, 3], atol=1e-9)  # the guess, not slid
         else:
             assert not events and r.status in ("relocalized", "lost")
+
+
+def test_photometric_motion_guess_beats_a_noisy_prior_pose_and_damps_a_sliding_icp(indoor_seq):
+    """motion_guess = "photometric": with the prior's relative poses 2 deg / 5 cm off (on clean depth), the initial
+    frames placed by the odometry from one to the next sit much closer to the truth than the prior's poses put
+    them; a tracking ICP correction that explains the image worse than the guess (here a forced 6 cm slide) is
+    damped to ``photometric_alpha`` of itself (an event), where the default guess takes it whole."""
+    from slam_core.data import BlendslamSequence
+    from slam_core.monoem.pipeline import MonoEMGS
+    from slam_core.priors.simulated import NoiseProfile, SimulatedPrior
+
+    seq = BlendslamSequence(indoor_seq)
+    G = seq.groundtruth_poses()
+    slide = np.eye(4)
+    slide[1, 3] = 0.06
+    out = {}
+    for guess in ("prior", "photometric"):
+        prior = SimulatedPrior("clean", seed=3)
+        prior.p = NoiseProfile(pose_rot_deg=2.0, pose_trans=0.05)
+        cfg = MonoEMConfig(buffer_size=3, input_stride=1, map_every=1, motion_guess=guess, refine_first=0)
+        slam = MonoEMGS(cfg, seq.camera, prior)
+        init = slam.initialize([seq[0], seq[1], seq[2]])
+        init_err = max(np.linalg.norm(r.T_world_cam[:3, 3] - (np.linalg.inv(G[0]) @ G[r.index])[:3, 3]) for r in init)
+        slam.step(seq[3])
+        guesses = []
+        slam._fine_icp = lambda src, S: (guesses.append(S.copy()), (slide, 0.9))[1]
+        r = slam.step(seq[4])
+        assert r.status == "tracked" and (r.stats.get("guess") == "photometric") is (guess == "photometric"), r.stats
+        moved = np.linalg.norm(r.T_world_cam[:3, 3] - guesses[0][:3, 3])
+        out[guess] = (init_err, moved, [e for e in slam.events if e["event"] == "icp-damped"])
+    assert out["prior"][1] == pytest.approx(0.06, abs=1e-6) and not out["prior"][2], out
+    assert out["photometric"][1] == pytest.approx(0.2 * 0.06, abs=1e-6), out  # a translation: exactly a fifth
+    assert [e["frame"] for e in out["photometric"][2]] == [seq[4].index], out
+    assert out["photometric"][0] < 0.5 * out["prior"][0], out  # (measured 4.1 against 14.3 cm)
+    with pytest.raises(Exception, match="motion_guess"):
+        MonoEMConfig(motion_guess="imu")

@@ -272,3 +272,82 @@ def test_voxel_downsample_and_normals():
     n = s.with_normals(radius=0.15, toward=np.zeros(3)).normals
     # inside a box, normals oriented towards the centre point inwards: n . p < 0
     assert np.mean(np.sum(n * s.points, 1) < 0) > 0.95
+
+
+def _textured_plane_pair(shift_px=(3, -2), z=2.0, w=160, h=120, seed=0):
+    """Two views of a fronto-parallel textured plane at depth ``z``: the target sees the texture, the source the
+    same texture moved by ``shift_px`` pixels - a camera translated in the plane by ``-shift * z / f`` (the motion
+    no geometric term can see: the depth images are identical)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    m = 10  # both views crop one larger texture: whole pixels of shift, no border made up
+    big = cv2.GaussianBlur(rng.uniform(0, 255, (h + 2 * m, w + 2 * m)).astype(np.float32), (0, 0), 2.0)
+    big = cv2.normalize(big, None, 0, 255, cv2.NORM_MINMAX)
+    sx, sy = (int(v) for v in shift_px)
+    tex = big[m:m + h, m:m + w]
+    src = big[m - sy:m - sy + h, m - sx:m - sx + w]  # src(u) = tex(u - shift)
+    rgb = lambda g: np.repeat(g[..., None], 3, 2).astype(np.uint8)  # noqa: E731
+    cam = PinholeCamera(w, h, 120.0, 120.0, (w - 1) / 2, (h - 1) / 2)
+    depth = np.full((h, w), z, np.float32)
+    # source pixel u (texture at u - shift) sees the point the target sees at u - shift: X_tgt = X_src - shift z / f
+    t = np.array([-shift_px[0] * z / cam.fx, -shift_px[1] * z / cam.fy, 0.0])
+    return rgb(src), rgb(tex), depth, cam, t
+
+
+def test_rgbd_odometry_finds_the_motion_a_plane_hides_from_geometry():
+    """A camera moved in the plane it faces: the depth images are the same, so point-to-plane ICP has nothing to
+    fit (it stays where it starts), while the colour-term odometry recovers the image motion from the texture:
+    every pixel lands within half a pixel of where the 5 cm / 3.3 cm move (3.6 px) puts it. (On a single plane a
+    small rotation and a translation move the pixels nearly alike - the odometry converges slowly along that
+    valley - so the split between them is not tested; the warp is.) The photometric residual is lowest at the
+    true motion."""
+    from slam_core.geometry.poses import transform_points
+    from slam_core.registration import PointSet, icp_point_to_plane, photometric_residual, rgbd_odometry
+
+    src, tgt, depth, cam, t = _textured_plane_pair()
+    T = rgbd_odometry(src, depth, tgt, depth, cam)
+    assert T is not None
+    X = cam.backproject_depth(depth).reshape(-1, 3)[::11]
+    uv = cam.project(transform_points(T, X))[0]
+    uv_true = cam.project(X + t)[0]
+    err = np.linalg.norm(uv - uv_true, axis=1)
+    assert np.median(err) < 0.4 and err.max() < 0.6, (np.median(err), err.max())  # (measured 0.33 / 0.43)
+    assert np.linalg.norm(uv_true - cam.project(X)[0], axis=1).min() > 3.5  # (the move is ~3.6 px everywhere)
+    truth = np.eye(4)
+    truth[:3, 3] = t
+    still = np.eye(4)
+    r_true, r_still = (photometric_residual(src, depth, tgt, cam, M) for M in (truth, still))
+    assert r_true < 0.3 * r_still, (r_true, r_still)
+    # the geometric ICP of the same two views: the planes coincide at any in-plane shift
+    pts = cam.backproject_depth(depth).reshape(-1, 3)[::7]
+    nrm = np.tile([0, 0, -1.0], (len(pts), 1))
+    icp = icp_point_to_plane(PointSet(pts, nrm), PointSet(pts, nrm), 0.05)
+    assert np.linalg.norm(icp.T_target_source[:3, 3] - t) > 0.03
+
+
+def test_photometric_residual_counts_pixels_that_leave_the_image():
+    from slam_core.registration import photometric_residual
+
+    src, tgt, depth, cam, _ = _textured_plane_pair(shift_px=(0, 0))
+    assert photometric_residual(src, depth, tgt, cam, np.eye(4)) < 1e-6
+    away = np.eye(4)
+    away[0, 3] = 100.0  # every pixel out of view: the clip value
+    assert photometric_residual(src, depth, tgt, cam, away, clip=0.1) == pytest.approx(0.1)
+    assert photometric_residual(src, np.zeros_like(depth), tgt, cam, np.eye(4), clip=0.1) == 0.1
+
+
+def test_partial_correction_takes_a_fraction_about_the_centre():
+    from scipy.spatial.transform import Rotation
+
+    from slam_core.registration import partial_correction
+
+    c = np.array([1.0, 2.0, 3.0])
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec([0, 0.1, 0.2]).as_matrix()
+    D[:3, 3] = c - D[:3, :3] @ c + [0.04, 0, -0.02]  # rotation about c, then 4.5 cm
+    assert np.array_equal(partial_correction(D, c, 1.0), D)
+    assert np.array_equal(partial_correction(D, c, 0.0), np.eye(4))
+    H = partial_correction(D, c, 0.25)
+    np.testing.assert_allclose(Rotation.from_matrix(H[:3, :3]).as_rotvec(), [0, 0.025, 0.05], atol=1e-12)
+    np.testing.assert_allclose(H[:3, :3] @ c + H[:3, 3] - c, [0.01, 0, -0.005], atol=1e-12)  # c moves by a quarter

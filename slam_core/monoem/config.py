@@ -82,15 +82,23 @@ class MonoEMConfig(SLAMConfig):
     refine_first: int = 20         # after the last frame, the first n frames' poses re-tracked (coloured ICP, rigid)
     #                                against the finished map (they were tracked against a young one); 0 = off, at
     #                                least the sequence's length = every frame (indoor suite: docs/monoem.md)
+    motion_guess: str = "prior"    # the coarse step's motion from the overlap frame to this one: prior (the prior's
+    #                                relative pose, or constant velocity without one) | photometric (also direct RGB-D
+    #                                odometry on the prior's depth, colour term; the candidate whose warp explains the
+    #                                image better is kept; the guess then chained from the overlap frame's pose)
+    photometric_width: int = 320   # photometric: the odometry's images halved until at most this wide (0 = as given)
+    photometric_tol: float = 1.25  # photometric: a coloured-ICP correction whose photometric residual exceeds the
+    #                                guess's by this factor is damped ...
+    photometric_alpha: float = 0.2  # ... to this fraction of it (0 = the guess kept, 1 = the ICP's pose)
     scale: str = "auto"            # each frame's Sim(3) scale: estimate | hold (SE(3): the prior's scale as it is);
     #                                auto = hold with a metric prior (sensor depth), estimate otherwise
 
     POSITIVE: ClassVar[tuple] = ("buffer_size", "input_stride", "map_every", "points_per_gaussian", "point_stride",
                                  "em_knn", "em_subsample", "gate_chi2", "gate_normal_deg", "point_sigma_rel",
                                  "min_scale", "new_voxel", "merge_k", "merge_chi2_2d", "merge_depth_rel", "icp_cell", "icp_layers",
-                                 "coarse_pairs")
-    UNIT: ClassVar[tuple] = ("anchor_scale", "min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
-    CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold"), "fine_icp": ("native", "open3d", "projective")}
+                                 "coarse_pairs", "photometric_tol")
+    UNIT: ClassVar[tuple] = ("photometric_alpha", "anchor_scale", "min_quality", "eta_min", "eta_max", "coverage_alpha", "min_fitness")
+    CHOICES: ClassVar[dict] = {"scale": ("auto", "estimate", "hold"), "motion_guess": ("prior", "photometric"), "fine_icp": ("native", "open3d", "projective")}
 
     def __post_init__(self):
         super().__post_init__()

@@ -16,7 +16,8 @@ from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
 from slam_core.raster._ext import load
 from slam_core.registration import (PointSet, ProjectiveTarget, RegistrationError, colored_icp, icp_point_to_plane,
-                                    projective_colored_icp)
+                                    partial_correction, photometric_residual, projective_colored_icp,
+                                    rgbd_odometry)
 from slam_core.slam.buffer import KeyframeBuffer
 from slam_core.slam.points import observe
 from slam_core.slam.results import FrameResult, FrameStatus
@@ -134,6 +135,12 @@ class MonoEMGS:
             T = T.copy()
             obs_f = self._obs(p, f)
             fit = None
+            if obs_all and self.cfg.motion_guess == "photometric" and self.mode != "naive":
+                # from the last initial frame by the better of the prior's relative pose and the image's
+                k = len(obs_all) - 1
+                T_prev = self.poses[frames[k].index]
+                D, _, _ = self._photometric_guess(frames[k], preds[k], f, p, inverse_general(T_prev) @ T)
+                T = T_prev @ D
             if obs_all and self.cfg.init_register and self.mode != "naive":
                 T, fit = self._register_initial(obs_f, obs_all, T, f.index)
             self.poses[f.index] = T
@@ -219,6 +226,14 @@ class MonoEMGS:
         S_w_b = sim3(R, t, s)
         T_b_c = (inverse_general(pb.T_anchor_cam) @ pc.T_anchor_cam) if (pb.T_anchor_cam is not None and pc.T_anchor_cam is not None) \
             else inverse_general(self.poses[last.index]) @ self._const_velocity()
+        guess = "prior"
+        photo = None
+        if cfg.motion_guess == "photometric":
+            T_b_c, guess, photo = self._photometric_guess(last, pb, frame, pc, T_b_c)
+            # from the overlap frame's tracked pose (the pixel pairs' fit above then gives the scale only: two
+            # predictions of a frame differ by their warps, which the fit turns into a pose error of its own)
+            Tb = self.poses[last.index]
+            S_w_b = sim3(Tb[:3, :3], Tb[:3, 3], s)
         S_w_c = S_w_b @ T_b_c  # scale s included: this batch's geometry in world units
         t0 = self._tick("coarse_align", t0)
         fuse = (self.n_frames % cfg.map_every) == 0
@@ -248,6 +263,18 @@ class MonoEMGS:
                 fitness = 0.0
             if fitness < cfg.min_fitness:
                 return self._lost(frame, f"coloured ICP fitness {fitness:.2f} < {cfg.min_fitness}", S_w_c)
+        if photo is not None and status is FrameStatus.TRACKED and not np.array_equal(D, np.eye(4)):
+            # the map's pull, checked against the image: where the ICP's correction explains this frame from the
+            # overlap frame worse than the guess did (its colours are one per Gaussian: on a plane it slides), only
+            # a fraction of it is taken - the map still corrects the guess's drift over a few frames, a slide of
+            # one frame is damped
+            T_rel = inverse_general(S_w_b) @ D @ S_w_c
+            r_icp = photometric_residual(frame.rgb, np.where(pc.conf >= cfg.min_conf, pc.depth, 0.0), last.rgb,
+                                         self.camera, T_rel)
+            if r_icp > cfg.photometric_tol * photo:
+                self.events.append({"frame": frame.index, "event": "icp-damped", "residual_guess": float(photo),
+                                    "residual_icp": float(r_icp)})
+                D = partial_correction(D, src_w.points.mean(0), cfg.photometric_alpha)
         t0 = self._tick("fine_icp", t0)
         S_final = D @ S_w_c
         T, scale = sim3_to_rigid(S_final)  # the camera pose (rigid); the prediction's scale stays in `scale`
@@ -257,6 +284,8 @@ class MonoEMGS:
         self._keep_for_refinement(frame.index, obs_c, S_final)
         self.world_pts[frame.index] = transform_points(S_final, pc.pts_cam.reshape(-1, 3))
         stats = {"scale": scale}
+        if cfg.motion_guess != "prior":
+            stats["guess"] = guess
         if s_anchor is not None:
             stats["scale_anchor"] = s_anchor
             if s_overlap is not None:
@@ -419,6 +448,27 @@ class MonoEMGS:
         60 ms a frame)."""
         idx = np.flatnonzero(ok)
         return idx[::max(3, -(-len(idx) // self.cfg.coarse_pairs))]
+
+    def _photometric_guess(self, fb, pb, fc, pc, T_b_c):
+        """``motion_guess = "photometric"``: direct RGB-D odometry (colour term) of this frame against the overlap
+        frame on this batch's depths (confident pixels); of it and ``T_b_c`` (the prior's relative pose or constant
+        velocity), the one whose warp of this frame into the overlap frame leaves the smaller photometric residual:
+        (motion, "photometric" | "prior", its residual). A plane seen alone fixes only three of the six degrees of
+        freedom for the coloured ICP against the map (whose colours are one per Gaussian); the image's own texture
+        fixes the rest. Both motions in this batch's units."""
+        keep = lambda p: np.where(p.conf >= self.cfg.min_conf, p.depth, 0.0)  # noqa: E731
+        dc = keep(pc)
+        cands = [(T_b_c, "prior")]
+        # from no motion between neighbours (closer than a noisy pose: ~2 cm a frame against the prior's 1-5 cm of
+        # noise), from the candidate's where the overlap frame is further away (the frames the initial batch skipped)
+        T_odo = rgbd_odometry(fc.rgb, dc, fb.rgb, keep(pb), self.camera,
+                              init=None if abs(fc.index - fb.index) <= self.cfg.input_stride else T_b_c,
+                              max_width=self.cfg.photometric_width)
+        if T_odo is not None:
+            cands.append((T_odo, "photometric"))
+        scores = [photometric_residual(fc.rgb, dc, fb.rgb, self.camera, T) for T, _ in cands]
+        k = int(np.argmin(scores))
+        return cands[k][0], cands[k][1], scores[k]
 
     def _const_velocity(self) -> np.ndarray:
         """The next pose if the camera repeats its last motion (rigid: see ``poses.constant_velocity``)."""
