@@ -5,6 +5,7 @@ target frame); camera poses from PnP are ``T_cam_world``.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -472,6 +473,22 @@ def projective_colored_icp(src: PointSet, target: ProjectiveTarget, voxels=(0.04
     return RegistrationResult(T, fitness, rmse)
 
 
+@contextmanager
+def open3d_serial():
+    """Open3D (0.20) parallelises with TBB, and its coloured ICP (and RGB-D odometry) sums the normal equations
+    over the threads in a schedule-dependent order: the same clouds gave poses differing in the last bits from
+    run to run, even with OMP_NUM_THREADS=1 (TBB ignores it). One TBB thread makes the reduction order fixed, so
+    a run is byte-identical run to run and for any thread count."""
+    import open3d as o3d
+
+    prev = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(prev)
+
+
 def _gray(rgb: np.ndarray) -> np.ndarray:
     """[H, W] float32 intensity in [0, 1] of an RGB image (uint8 or float in [0, 1]), Open3D's weights."""
     c = np.asarray(rgb)
@@ -494,13 +511,9 @@ def photometric_residual(rgb_src: np.ndarray, depth_src: np.ndarray, rgb_tgt: np
     if not ok.any():
         return clip
     u, v, z = u[ok], v[ok], z[ok]
-    X = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1)
-    Y = transform_points(T_target_source, X)
-    zt = Y[:, 2]
-    front = zt > 1e-6
-    ut = np.where(front, camera.fx * Y[:, 0] / np.where(front, zt, 1) + camera.cx, -1e9)
-    vt = np.where(front, camera.fy * Y[:, 1] / np.where(front, zt, 1) + camera.cy, -1e9)
-    inside = front & (ut >= 0) & (ut <= w - 1) & (vt >= 0) & (vt <= h - 1)
+    uvt, zt = camera.project(transform_points(T_target_source, camera.unproject(np.stack([u, v], 1), z)))
+    ut, vt = uvt[:, 0], uvt[:, 1]
+    inside = (zt > 1e-6) & (ut >= 0) & (ut <= w - 1) & (vt >= 0) & (vt <= h - 1)
     g_src, g_tgt = _gray(rgb_src), _gray(rgb_tgt)
     r = np.full(len(z), clip, np.float64)
     if inside.any():
@@ -540,14 +553,10 @@ def rgbd_odometry(rgb_src: np.ndarray, depth_src: np.ndarray, rgb_tgt: np.ndarra
             depth_scale=1.0, depth_trunc=max_depth, convert_rgb_to_intensity=True)
 
     opt = odo.OdometryOption(o3d.utility.IntVector(list(iterations)), max_depth_diff, 0.0, max_depth)
-    prev = o3d.utility.get_max_threads()
-    o3d.utility.set_max_threads(1)
-    try:
+    with open3d_serial():
         ok, T, _ = odo.compute_rgbd_odometry(image(rgb_src, depth_src), image(rgb_tgt, depth_tgt), K,
                                              np.eye(4) if init is None else np.asarray(init, np.float64),
                                              odo.RGBDOdometryJacobianFromColorTerm(), opt)
-    finally:
-        o3d.utility.set_max_threads(prev)
     return np.asarray(T, np.float64).copy() if ok else None
 
 

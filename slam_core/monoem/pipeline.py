@@ -4,7 +4,6 @@ foundation model's dense predictions, localised by ICP + coloured ICP. docs/mono
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -16,7 +15,7 @@ from slam_core.monoem import gmm
 from slam_core.monoem.config import MODES, EMParams, MonoEMConfig, RasterRefineParams
 from slam_core.raster._ext import load
 from slam_core.registration import (PointSet, ProjectiveTarget, RegistrationError, colored_icp, icp_point_to_plane,
-                                    partial_correction, photometric_residual, projective_colored_icp,
+                                    open3d_serial, partial_correction, photometric_residual, projective_colored_icp,
                                     rgbd_odometry)
 from slam_core.slam.buffer import KeyframeBuffer
 from slam_core.slam.points import observe
@@ -43,28 +42,12 @@ def _robust_sim3(src, dst, iters=3, with_scale=True):
     return R, t, s
 
 
-@contextmanager
-def _open3d_serial():
-    """Open3D (0.20) parallelises with TBB, and its coloured ICP sums the normal equations (and the
-    fitness) over the threads in a schedule-dependent order: the same clouds gave poses differing in
-    the last bits from run to run, even with OMP_NUM_THREADS=1 (TBB ignores it). One TBB thread makes
-    the reduction order fixed, so a run is byte-identical run to run and for any thread count."""
-    import open3d as o3d
-
-    prev = o3d.utility.get_max_threads()
-    o3d.utility.set_max_threads(1)
-    try:
-        yield
-    finally:
-        o3d.utility.set_max_threads(prev)
-
-
 def _colored_icp(*args, backend: str = "native", **kw):
-    """The coloured ICP; Open3D's serially (``_open3d_serial``). The native one never imports Open3D (its
+    """The coloured ICP; Open3D's serially (``registration.open3d_serial``). The native one never imports Open3D (its
     import, ~1.3 s, was booked to the first frame's fine ICP)."""
     if backend != "open3d":
         return colored_icp(*args, backend=backend, **kw)
-    with _open3d_serial():
+    with open3d_serial():
         return colored_icp(*args, backend=backend, **kw)
 
 
